@@ -1,0 +1,1 @@
+"""Station <-> overview link: versioned messages, msgpack codec, ZeroMQ transport, CURVE keys."""

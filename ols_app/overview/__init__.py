@@ -1,0 +1,1 @@
+"""Overview back end (no Qt): station registry, fusion, tasking and handoff, recording, outputs."""

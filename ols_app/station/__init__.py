@@ -1,0 +1,1 @@
+"""The headless station worker: capture -> detect/track -> steer -> report."""

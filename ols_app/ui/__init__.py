@@ -1,0 +1,1 @@
+"""The operator console: Qt widgets and windows only; talks to the overview back end and the link."""
