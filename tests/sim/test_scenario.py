@@ -81,7 +81,7 @@ def test_default_drone_flies_where_the_brief_says():
     assert 100.0 <= (pos[:, 2] - ground).min() and (pos[:, 2] - ground).max() <= 400.0
     for st in sc.deployment.stations:
         dist = np.linalg.norm(pos - st.geometry.position, axis=1)
-        assert 500.0 <= dist.min() and dist.max() <= 3000.0, st.id
+        assert 250.0 <= dist.min() and dist.max() <= 2000.0, st.id  # the file says 0.3-1.9 km
         for p in pos[::60]:  # every unit can point at it within its pan-tilt limits
             assert aim(st.geometry, st.camera, point=p).reachable, (st.id, p)
 
