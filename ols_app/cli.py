@@ -14,6 +14,10 @@ COMMAND_MODULES = (
     "ols_app.commands.gps",
     "ols_app.commands.emulate",
     "ols_app.commands.sim",
+    "ols_app.commands.worker",
+    "ols_app.commands.console",
+    "ols_app.commands.keys",
+    "ols_app.commands.fuse",
 )
 
 
