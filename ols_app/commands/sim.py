@@ -34,6 +34,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--scale", type=float, default=None, help="render scale (default: the scenario's)")
     r.add_argument("--png", action="store_true", help="write PNG frames instead of an MP4 video")
     r.set_defaults(func=run_render)
+    from ols_app.commands.simrun import add_run_parser
+
+    add_run_parser(s)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 

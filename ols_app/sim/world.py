@@ -78,8 +78,10 @@ def render_environment(scenario: Scenario, station_id: str, t: float) -> rd.Envi
 class SimWorld:
     """The scenario's world: ground truth, the objects every camera may see, the stations."""
 
-    def __init__(self, scenario: Scenario, clock: SimClock | None = None, scale: float | None = None):
+    def __init__(self, scenario: Scenario, clock: SimClock | None = None, scale: float | None = None,
+                 frame_rate: float | None = None):
         self.scenario = scenario
+        self.frame_rate = frame_rate  # overrides the scenario's camera rate (a lighter run)
         self.truth = GroundTruth(scenario)
         self.clock = clock if clock is not None else scenario.clock()
         self.scale = scenario.camera.scale if scale is None else scale
@@ -165,7 +167,7 @@ class SimStation:
                          gain=sc.camera.gain_e_per_dn, seed=_seed(sc.seed, station_id, "camera"))
         self.renderer = rd.Renderer(self.config.camera, render_environment(sc, station_id, sc.start_utc), noise,
                                     scale=world.scale, psf_sigma_px=max(sc.camera.blur_px, 0.3))
-        self.frame_rate = sc.camera.frame_rate_hz
+        self.frame_rate = world.frame_rate or sc.camera.frame_rate_hz
         self._frames = 0
         self.last_frame: FrameTruth | None = None
         self.camera: Camera = RenderedCamera(self.render, frame_rate=self.frame_rate, clock=clock,

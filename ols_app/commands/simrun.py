@@ -1,0 +1,234 @@
+"""`ols sim run`: the whole system headless on the simulated world, and a report against
+the ground truth: track RMSE per target, NEES, time to first fix, handoffs, per-station
+detection statistics, latency, and the engine's predicted precision for the geometry."""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ols_app.commands.progress import ProgressLine
+from ols_app.errors import ConfigError
+
+CHI2_3_95 = 7.815  # 95 % point of chi-square with 3 degrees of freedom
+
+
+def add_run_parser(sub) -> None:
+    r = sub.add_parser(
+        "run", help="run the whole system headless on a scenario and report against the truth",
+        description="Starts one worker process per station on the simulated world and the overview back "
+        "end in this process, all over ZeroMQ on 127.0.0.1; after --duration s writes report.md, "
+        "report.json, tracks.csv, observations.csv and plots into --report.")
+    r.add_argument("--scenario", required=True, type=Path)
+    r.add_argument("--duration", type=float, default=60.0, help="seconds to run (60)")
+    r.add_argument("--report", required=True, type=Path, help="output folder")
+    r.add_argument("--scale", type=float, default=0.5, help="render scale (0.5)")
+    r.add_argument("--fps", type=float, default=10.0, help="camera frame rate of every station (10)")
+    r.add_argument("--start", type=float, default=0.0, help="seconds after the scenario start")
+    r.add_argument("--record", action="store_true", help="also record everything to an MCAP file in --report")
+    r.set_defaults(func=run_sim)
+
+
+def run_sim(args: argparse.Namespace) -> int:
+    from ols_app.commands.simstack import SimStack
+    from ols_app.sim.scenario import load_scenario
+
+    if not (args.duration > 0 and math.isfinite(args.duration)):
+        raise ConfigError(f"--duration: expected positive seconds, got {args.duration!r}")
+    sc = load_scenario(args.scenario)
+    args.report.mkdir(parents=True, exist_ok=True)
+    stack = SimStack(sc, scale=args.scale, fps=args.fps, log_dir=args.report / "logs", start_offset_s=args.start,
+                     record_dir=(args.report / "recording") if args.record else None)
+    progress = ProgressLine("sim run")
+    t_wall0 = time.monotonic()
+    with stack:
+        t0 = stack.clock()
+        while (elapsed := stack.clock() - t0) < args.duration:
+            progress(min(elapsed, args.duration), args.duration)
+            time.sleep(0.5)
+        progress(args.duration, args.duration)
+        report = build_report(stack, sc, t0, stack.clock())
+    report["wall_s"] = time.monotonic() - t_wall0
+    write_report(report, stack, args.report)
+    print(summary_text(report))
+    return 0
+
+
+# ------------------------------------------------------------------ report
+def build_report(stack, sc, t0: float, t1: float) -> dict:
+    """Figures of one run against the scenario's truth (plain data, JSON-ready)."""
+    from ols_app.engine.precision import AngularBudget, point_covariance
+
+    ov = stack.overview
+    dep = stack.deployment
+    eyes = {sid: v.position_enu for sid, v in ov.snapshot().stations.items()}
+    opts = dep.options
+    targets = {}
+    log = ov.track_log
+    by_track: dict[str, list] = {}
+    for t, tid, pos, cov in log:
+        by_track.setdefault(tid, []).append((t, pos, cov))
+    for target in sc.targets:
+        best = None
+        for tid, rows in by_track.items():
+            ts = np.array([r[0] for r in rows])
+            truth, _ = target.state(ts - sc.start_utc)
+            err = np.array([r[1] for r in rows]) - truth
+            rms = float(np.sqrt(np.mean(np.sum(err**2, axis=1))))
+            if best is None or (len(rows) > 5 and rms < best[1]) or (best is not None and len(best[2]) <= 5):
+                best = (tid, rms, rows, err)
+        entry: dict = {"id": target.id, "matched_track": None}
+        if best is not None and best[1] < 200.0:
+            tid, rms, rows, err = best
+            covs = np.array([r[2] for r in rows])
+            nees = np.einsum("ni,nij,nj->n", err, np.linalg.inv(covs), err)
+            ts = np.array([r[0] for r in rows])
+            truth, _ = target.state(ts - sc.start_utc)
+            seen = [s for s in eyes]
+            cam = dep.station(seen[0]).camera
+            sigma = AngularBudget.from_parts(pixel_sigma_px=opts.pixel_sigma_px, angle_per_pixel=cam.angle_per_pixel
+                                             / stack.scale * 1.0, ptu_resolution=opts.ptu_resolution,
+                                             heading_sigma=opts.heading_sigma, level_sigma=opts.level_sigma).total
+            st_obs = _stations_per_epoch(ov, ts)
+            pred = []
+            for k, p in enumerate(truth):
+                ids = st_obs[k] if len(st_obs[k]) >= 2 else list(eyes)
+                cov = point_covariance(p, np.array([eyes[s] for s in ids]), sigma)
+                pred.append(math.sqrt(np.trace(cov)) if np.all(np.isfinite(cov)) else math.nan)
+            entry.update({
+                "matched_track": tid, "epochs": len(rows), "rmse_m": rms,
+                "rmse_h_m": float(np.sqrt(np.mean(np.sum(err[:, :2] ** 2, axis=1)))),
+                "rmse_v_m": float(np.sqrt(np.mean(err[:, 2] ** 2))),
+                "median_error_m": float(np.median(np.linalg.norm(err, axis=1))),
+                "reported_sigma_median_m": float(np.median(np.sqrt(np.trace(covs, axis1=1, axis2=2)))),
+                "predicted_sigma_median_m": float(np.nanmedian(pred)) if np.any(np.isfinite(pred)) else None,
+                "nees_mean": float(np.mean(nees)), "nees_median": float(np.median(nees)),
+                "nees_within_95": float(np.mean(nees < CHI2_3_95)),
+                "time_to_first_fix_s": float(ts[0] - max(t0, sc.start_utc + float(target.start))),
+                "range_m": [float(np.min(np.linalg.norm(truth - eyes[s], axis=1))) for s in list(eyes)[:1]],
+            })
+        targets[target.id] = entry
+    stations = {}
+    snap = ov.snapshot()
+    for sid, v in snap.stations.items():
+        obs = [o for o in ov.observations if o.station == sid]
+        lat = np.array([a - e for (s, e, a) in ov.arrivals if s == sid]) if ov.arrivals else np.array([])
+        stations[sid] = {
+            "link": v.link, "observations": len(obs), "tracks": len({o.track_id for o in obs}),
+            "first_observation_s": (obs[0].t - t0) if obs else None, "fps": v.fps,
+            "mode": v.status.mode if v.status is not None else None,
+            "latency_median_ms": float(np.median(lat) * 1e3) if lat.size else None,
+            "latency_p99_ms": float(np.percentile(lat, 99) * 1e3) if lat.size else None,
+            "missing": v.missing,
+        }
+    stack.report_data = {"track_log": list(ov.track_log), "observations": list(ov.observations), "eyes": eyes,
+                         "targets": dict(ov.tasker._map)}
+    return {"scenario": sc.name, "duration_s": t1 - t0, "start_utc": t0, "targets": targets, "stations": stations,
+            "handoffs": [dict(h, t=h["t"] - t0) for h in ov.tasker.handoffs],
+            "tracks": sorted(by_track), "scale": stack.scale, "fps": stack.fps}
+
+
+def _stations_per_epoch(ov, ts: np.ndarray) -> list[list[str]]:
+    """Which stations had an observation within 0.3 s of each epoch."""
+    by = {}
+    for o in ov.observations:
+        by.setdefault(o.station, []).append(o.t)
+    out = []
+    for t in ts:
+        out.append([s for s, tt in by.items() if np.min(np.abs(np.asarray(tt) - t)) < 0.3])
+    return out
+
+
+def summary_text(report: dict) -> str:
+    lines = [f"sim run: {report['scenario']}, {report['duration_s']:.0f} s simulated "
+             f"({report.get('wall_s', 0):.0f} s wall), scale {report['scale']}, {report['fps']:g} fps"]
+    for tid, t in report["targets"].items():
+        if t["matched_track"] is None:
+            lines.append(f"  {tid}: no track")
+            continue
+        lines.append(
+            f"  {tid}: track {t['matched_track']}, {t['epochs']} epochs, RMSE {t['rmse_m']:.2f} m "
+            f"(h {t['rmse_h_m']:.2f}, v {t['rmse_v_m']:.2f}); reported 1-sigma {t['reported_sigma_median_m']:.2f} m; "
+            f"predicted {t['predicted_sigma_median_m'] or float('nan'):.2f} m; NEES mean {t['nees_mean']:.2f} "
+            f"({100 * t['nees_within_95']:.0f} % inside the 95 % bound); first fix after {t['time_to_first_fix_s']:.1f} s")
+    for sid, s in report["stations"].items():
+        lat = "" if s["latency_median_ms"] is None else \
+            f", latency {s['latency_median_ms']:.0f} ms median / {s['latency_p99_ms']:.0f} ms p99"
+        lines.append(f"  station {sid}: link {s['link']}, mode {s['mode']}, {s['observations']} observations "
+                     f"in {s['tracks']} tracks, {s['fps']:.1f} fps{lat}")
+    lines.append(f"  handoffs: {len(report['handoffs'])}")
+    return "\n".join(lines)
+
+
+def write_report(report: dict, stack, out: Path) -> None:
+    import csv
+
+    (out / "report.json").write_text(json.dumps(report, indent=2, default=float))
+    (out / "report.md").write_text("# Simulated run\n\n```\n" + summary_text(report) + "\n```\n\n"
+                                   "![tracks](tracks.png)\n\n![errors](errors.png)\n")
+    data = stack.report_data
+    with open(out / "tracks.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t", "track", "e", "n", "u", "sigma_m"])
+        for t, tid, pos, cov in data["track_log"]:
+            w.writerow([f"{t:.3f}", tid, f"{pos[0]:.3f}", f"{pos[1]:.3f}", f"{pos[2]:.3f}",
+                        f"{math.sqrt(np.trace(cov)):.3f}"])
+    with open(out / "observations.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t", "station", "az_deg", "el_deg", "sigma_deg", "target", "seq"])
+        for o in data["observations"]:
+            w.writerow([f"{o.t:.4f}", o.station, f"{math.degrees(o.az):.6f}", f"{math.degrees(o.el):.6f}",
+                        f"{math.degrees(o.sigma_rad):.6f}", data["targets"].get((o.station, o.track_id), ""), o.seq])
+    _plots(report, stack, out)
+
+
+def _plots(report: dict, stack, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sc = stack.scenario
+    data = stack.report_data
+    fig, ax = plt.subplots(figsize=(7, 6))
+    for sid, p in data["eyes"].items():
+        ax.plot(p[0], p[1], "k^")
+        ax.annotate(sid, (p[0], p[1]), textcoords="offset points", xytext=(4, 4))
+    t0, t1 = report["start_utc"], report["start_utc"] + report["duration_s"]
+    ts = np.linspace(t0, t1, 400)
+    fig2, ax2 = plt.subplots(figsize=(8, 4))
+    for target in sc.targets:
+        truth, _ = target.state(ts - sc.start_utc)
+        ax.plot(truth[:, 0], truth[:, 1], "g-", lw=1, label=f"{target.id} truth")
+    for tid in report["tracks"]:
+        rows = [(t, p, c) for t, i, p, c in data["track_log"] if i == tid]
+        if not rows:
+            continue
+        pts = np.array([r[1] for r in rows])
+        ax.plot(pts[:, 0], pts[:, 1], ".", ms=2, label=f"track {tid}")
+        for target in sc.targets:
+            if report["targets"].get(target.id, {}).get("matched_track") == tid:
+                tt = np.array([r[0] for r in rows])
+                truth, _ = target.state(tt - sc.start_utc)
+                err = np.linalg.norm(pts - truth, axis=1)
+                sig = np.array([math.sqrt(np.trace(r[2])) for r in rows])
+                ax2.plot(tt - t0, err, label=f"{tid} error vs {target.id}")
+                ax2.plot(tt - t0, sig, "--", label=f"{tid} reported 1-sigma")
+    ax.set_xlabel("east (m)")
+    ax.set_ylabel("north (m)")
+    ax.set_aspect("equal")
+    ax.legend(fontsize=7)
+    ax.set_title("tracks and truth (plan view)")
+    fig.savefig(out / "tracks.png", dpi=110)
+    ax2.set_xlabel("time since start (s)")
+    ax2.set_ylabel("m")
+    ax2.set_yscale("log")
+    ax2.legend(fontsize=7)
+    ax2.set_title("3-D position error and reported sigma")
+    fig2.savefig(out / "errors.png", dpi=110)
+    plt.close(fig)
+    plt.close(fig2)

@@ -1,0 +1,140 @@
+"""Tasking and handoff: global target ids, and cueing the other stations when one finds
+something (thesis 2.4). With one station's bearing only, a cue is that bearing ray (the
+cued station searches along its projection, an epipolar search); once two stations see a
+target the cue is the fused position and velocity, to the stations that add the most
+(engine.handoff ranks them by convergence angle, range, field of view, reach).
+"""
+from __future__ import annotations
+
+import itertools
+import logging
+import threading
+
+import numpy as np
+
+from ols_app.engine import geodesy
+from ols_app.engine.handoff import rank_stations
+
+_log = logging.getLogger(__name__)
+
+RECENT_S = 1.5  # an observation this recent means the station sees the target
+
+
+class Tasker:
+    def __init__(self, overview, auto_cue: bool = True, cooldown_s: float = 12.0,
+                 ray_range_m: tuple[float, float] = (250.0, 4500.0), max_cued: int = 3):
+        self.ov = overview
+        self.auto_cue = auto_cue
+        self.cooldown_s = cooldown_s
+        self.ray_range_m = ray_range_m
+        self.max_cued = max_cued
+        self._ids = itertools.count(1)
+        self._map: dict[tuple[str, int], str] = {}  # (station, local track id) -> target
+        self._latest: dict[str, dict[str, object]] = {}  # target -> station -> last observation
+        self._appearance: dict[str, bytes] = {}
+        self._asked: dict[int, tuple[str, str]] = {}  # reply id -> (station, target) awaiting appearance
+        self._cued: dict[tuple[str, str], float] = {}  # (station, target) -> time of the last cue
+        self.handoffs: list[dict] = []
+        self._lock = threading.RLock()  # adopt() comes from the console's threads, step() from the link thread
+
+    def new_target_id(self) -> str:
+        return f"A{next(self._ids)}"
+
+    def adopt(self, station: str, track_id: int, target: str, appearance: bytes | None, manual: bool = False) -> None:
+        with self._lock:
+            self._adopt(station, track_id, target, appearance, manual)
+
+    def _adopt(self, station: str, track_id: int, target: str, appearance: bytes | None, manual: bool) -> None:
+        self._map[(station, track_id)] = target
+        if appearance:
+            self._appearance[target] = bytes(appearance)
+        if manual:  # an operator's choice is cued at once, whatever the cooldowns say
+            for key in [k for k in self._cued if k[1] == target]:
+                del self._cued[key]
+
+    def target_for(self, station: str, obs) -> str:
+        """The global target an observation belongs to (a new id for a new local track)."""
+        with self._lock:
+            return self._target_for(station, obs)
+
+    def _target_for(self, station: str, obs) -> str:
+        key = (station, int(obs.track_id))
+        target = obs.target or self._map.get(key)
+        if target is None:
+            target = self.new_target_id()
+            self.ov.log("info", station, f"new target {target} (local track {obs.track_id})")
+            self.ov.event("discovered", station=station, target=target, az=obs.az, el=obs.el)
+            self._ask_appearance(station, target)
+        self._map[key] = target
+        self._latest.setdefault(target, {})[station] = obs
+        return target
+
+    def _ask_appearance(self, station: str, target: str) -> None:
+        client = self.ov._clients.get(station)
+        if client is None:
+            return
+        try:
+            cid = client.send_command("appearance")
+            self._asked[cid] = (station, target)
+        except Exception as exc:  # the cue simply goes without an appearance
+            _log.debug("appearance request to %s failed: %s", station, exc)
+
+    def on_reply(self, station: str, reply) -> None:
+        asked = self._asked.pop(reply.id, None)
+        if asked is not None and reply.ok and reply.result.get("appearance"):
+            self._appearance[asked[1]] = bytes(reply.result["appearance"])
+
+    def step(self, now: float) -> None:
+        if not self.auto_cue:
+            return
+        with self._lock:
+            self._step(now)
+
+    def _step(self, now: float) -> None:
+        views = self.ov._views
+        tracks = {t.id: t for t in self.ov._tracks}
+        for target, per_station in list(self._latest.items()):
+            seeing = {s for s, o in per_station.items() if self.ov.clock() - o.t < RECENT_S}
+            if not seeing:
+                continue
+            candidates = [sid for sid, v in views.items()
+                          if sid not in seeing and v.link == "up" and v.status is not None
+                          and v.status.mode == "scan"
+                          and now - self._cued.get((sid, target), -1e9) > self.cooldown_s]
+            if not candidates:
+                continue
+            track = self._track_for(target, tracks)
+            if track is not None and len(track.stations) >= 2:
+                ranked = rank_stations(track.position_enu, track.velocity_enu,
+                                       {sid: (v.geometry, v.camera) for sid, v in views.items()},
+                                       seeing=seeing, covariance=track.covariance)
+                chosen = [r.station for r in ranked if r.score > 0 and r.station in candidates][: self.max_cued]
+                for sid in chosen:
+                    self._cue(sid, target, now, position=track.position_enu.tolist(),
+                              velocity=track.velocity_enu.tolist(), why="track")
+            else:
+                src = min(seeing)
+                obs = per_station[src]
+                origin = views[src].position_enu
+                d = np.asarray(geodesy.aer_to_enu(obs.az, obs.el, 1.0), float)
+                for sid in candidates[: self.max_cued]:
+                    self._cue(sid, target, now, ray={"origin": origin.tolist(), "direction": d.tolist(),
+                                                     "range_min": self.ray_range_m[0],
+                                                     "range_max": self.ray_range_m[1]}, why=f"bearing of {src}")
+
+    def _track_for(self, target: str, tracks: dict):
+        if target in tracks:
+            return tracks[target]
+        for t in tracks.values():
+            if t.label == target:
+                return t
+        return None
+
+    def _cue(self, station: str, target: str, now: float, why: str, **args) -> None:
+        self._cued[(station, target)] = now
+        app = self._appearance.get(target)
+        self.ov.send(station, "cue", target=target, appearance=app, **args)
+        self.ov.log("info", station, f"cued to {target} ({why})")
+        event = {"station": station, "target": target, "why": why}
+        self.handoffs.append({"t": now, **event})
+        self.ov.event("cue", **event)
