@@ -18,6 +18,7 @@ COMMAND_MODULES = (
     "ols_app.commands.console",
     "ols_app.commands.keys",
     "ols_app.commands.fuse",
+    "ols_app.commands.vision",
 )
 
 

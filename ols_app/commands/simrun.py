@@ -48,9 +48,9 @@ def run_sim(args: argparse.Namespace) -> int:
     with stack:
         t0 = stack.clock()
         while (elapsed := stack.clock() - t0) < args.duration:
-            progress(min(elapsed, args.duration), args.duration)
+            progress(int(min(elapsed, args.duration)), int(math.ceil(args.duration)))
             time.sleep(0.5)
-        progress(args.duration, args.duration)
+        progress(int(math.ceil(args.duration)), int(math.ceil(args.duration)))
         report = build_report(stack, sc, t0, stack.clock())
     report["wall_s"] = time.monotonic() - t_wall0
     write_report(report, stack, args.report)
@@ -227,7 +227,8 @@ def _plots(report: dict, stack, out: Path) -> None:
     ax2.set_xlabel("time since start (s)")
     ax2.set_ylabel("m")
     ax2.set_yscale("log")
-    ax2.legend(fontsize=7)
+    if ax2.get_legend_handles_labels()[0]:
+        ax2.legend(fontsize=7)
     ax2.set_title("3-D position error and reported sigma")
     fig2.savefig(out / "errors.png", dpi=110)
     plt.close(fig)

@@ -61,6 +61,8 @@ def run_worker(args: argparse.Namespace) -> int:
         deployment = load_deployment(args.config) if args.config else sc.deployment
         sim_station = world.station(args.station)
         uris, camera = sim_station.device_uris(), sim_station.camera
+        from ols_app.devices.zoom.calibration import example_calibration
+        zoom_cal = example_calibration()  # the simulated lens is the example 7-70 mm one
     else:
         if args.config is None:
             raise ConfigError("worker: give --config FILE (or --scenario for the simulated world)")
@@ -68,6 +70,7 @@ def run_worker(args: argparse.Namespace) -> int:
         clock = time.time
         st = deployment.station(args.station)
         uris, camera = {k: u.text for k, u in st.devices.items()}, None
+        zoom_cal = None
         sim_uris = sorted(k for k, u in uris.items() if u.startswith("sim://"))
         if sim_uris:
             raise ConfigError(f"worker: station {args.station} has simulated devices ({', '.join(sim_uris)}); "
@@ -83,7 +86,7 @@ def run_worker(args: argparse.Namespace) -> int:
     if args.keys is not None:
         from ols_app.link.keys import server_security
         security = server_security(args.keys, args.station)
-    devices = StationDevices.open(uris, clock=clock, camera=camera)
+    devices = StationDevices.open(uris, clock=clock, camera=camera, zoom_calibration=zoom_cal)
     server = StationServer(args.station, address, security=security)
     try:
         worker = StationWorker(deployment, args.station, devices, server, clock=clock,

@@ -86,7 +86,10 @@ def open_serial_port(uri: DeviceURI | str, baud: int = 9600, timeout: float = 0.
         raise ConfigError(f"device URI {uri.text!r}: parity must be one of N, E, O, M, S, got {parity!r}")
     url = uri.target if uri.scheme == "serial" else f"{uri.scheme}://{uri.target}"
     try:
-        port = serial.serial_for_url(url, do_not_open=True, timeout=timeout, write_timeout=timeout)
+        # pyserial's socket:// write raises when its timer expired even after the bytes went
+        # out, so a process starved of CPU for a moment would see a failed write: writes get
+        # a longer allowance than reads (a few bytes never fill a real port's buffer)
+        port = serial.serial_for_url(url, do_not_open=True, timeout=timeout, write_timeout=max(timeout, 2.0))
         if uri.scheme == "serial":
             port.baudrate = baud
             port.bytesize = bytesize

@@ -36,7 +36,7 @@ class ScanConfig:
     el_min: float = math.radians(3.0)  # lowest elevation the scan must see
     el_max: float = math.radians(45.0)
     overlap: float = 0.15  # fraction of the field of view shared by neighbouring stares
-    dwell: float = 1.5  # s per stare: long enough for the background model to settle
+    dwell: float = 2.5  # s per stare: the background model settles, then a target must be confirmed
 
     def __post_init__(self) -> None:
         for name in ("half_width", "el_min", "el_max", "dwell"):

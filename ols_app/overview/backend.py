@@ -25,6 +25,7 @@ from ols_app.config.deployment import Deployment
 from ols_app.engine import geodesy
 from ols_app.engine import kinematics as kin
 from ols_app.engine.fusion import Bearing, Fuser
+from ols_app.engine.precision import point_covariance
 from ols_app.errors import OlsError
 from ols_app.link.errors import LinkError
 from ols_app.link.messages import Heartbeat, Hello, Observation, Reply, Status
@@ -65,6 +66,9 @@ class Overview:
         self._thread: threading.Thread | None = None
         self._queue: "queue.Queue[_Pending]" = queue.Queue()
         self._pending: dict[tuple[str, int], _Pending] = {}
+        self._last_sys = np.zeros((3, 3))
+        self._inconsistent: dict[str, int] = {}  # station -> consecutive bearings off its target's track
+        self._pings: set[tuple[str, int]] = set()  # our own link-watch pings: their replies are not news
         self._log: collections.deque[LogEntry] = collections.deque(maxlen=500)
         self._events: collections.deque[dict] = collections.deque(maxlen=200)
         self.stations_cfg = {st.id: st for st in deployment.stations if st.address}
@@ -258,8 +262,10 @@ class Overview:
                 if now >= self._next_ping:
                     self._next_ping = now + 0.5
                     for sid, client in self._clients.items():
+                        if client.state != "up":
+                            continue  # the link's own keepalive looks after a station not yet heard
                         try:
-                            client.send_command("ping")
+                            self._pings.add((sid, client.send_command("ping")))
                         except OlsError:
                             pass
                     self._update_links(now)
@@ -333,6 +339,9 @@ class Overview:
             self.log("info", sid, f"hello: {msg.software}, {msg.width}x{msg.height}")
             self._record(f"/stations/{sid}/hello", msg.t, _jsonable(dataclasses.asdict(msg)))
         elif isinstance(msg, Reply):
+            if (sid, msg.id) in self._pings:
+                self._pings.discard((sid, msg.id))
+                return
             p = self._pending.pop((sid, msg.id), None)
             if p is not None:
                 p.reply = msg
@@ -345,10 +354,13 @@ class Overview:
 
     def _handle_observation(self, sid: str, obs: Observation, now: float) -> None:
         target = self.tasker.target_for(sid, obs)
+        local = obs.track_id
+        if target is not None and not self._consistent(sid, obs, target):
+            target, local = None, ("suspect", obs.track_id)  # fused on its own: a wrong lock must not drag the track
         if self._newest_obs_t is None or obs.t > self._newest_obs_t:
             self._newest_obs_t = obs.t
         self.fuser.add(Bearing(t=obs.t, station=sid, az=obs.az, el=obs.el, sigma=obs.sigma_rad, target=target,
-                               seq=obs.seq, track_id=obs.track_id))
+                               seq=obs.seq, track_id=local))
         d = geodesy.aer_to_enu(obs.az, obs.el, 1.0)
         with self._lock:
             view = self._views[sid]
@@ -360,6 +372,51 @@ class Overview:
                 self.observations.append(obs)
                 self.arrivals.append((sid, obs.t, now))
         self._record(f"/stations/{sid}/observations", obs.t, _jsonable(dataclasses.asdict(obs)))
+
+    def _systematic(self, pos: np.ndarray, stations) -> np.ndarray:
+        """Covariance of a fix from the stations' systematic errors (heading and level of
+        each stationing): constant over a track, so the filter's averaging does not shrink
+        it; added to the filter's covariance it keeps the reported error honest."""
+        ids = [s for s in stations if s in self._views]
+        if len(ids) < 2:
+            ids = [s for s, v in self._views.items() if v.link == "up"] if len(ids) < 2 else ids
+            if len(ids) < 2:
+                return self._last_sys
+        opts = self.deployment.options
+        sigma = math.hypot(opts.heading_sigma, opts.level_sigma)
+        cov = point_covariance(pos, np.array([self._views[s].position_enu for s in ids]), sigma)
+        if np.all(np.isfinite(cov)):
+            self._last_sys = cov
+        return self._last_sys
+
+    def _consistent(self, sid: str, obs: Observation, target: str) -> bool:
+        """Does a labelled bearing agree with the target's fused track (seen by others)?
+        A station cued onto the wrong object (cloud texture, a bird) would otherwise bring
+        the label with it and drag the track; its bearing is then fused unlabelled."""
+        track = next((t for t in self._tracks if t.label == target), None)
+        if track is None or len([s for s in track.stations if s != sid]) < 2:
+            return True
+        dt = obs.t - track.t
+        if abs(dt) > 2.0:
+            return True
+        p = track.position_enu + track.velocity_enu * dt
+        v = p - self._views[sid].position_enu
+        r = float(np.linalg.norm(v))
+        d = np.asarray(geodesy.aer_to_enu(obs.az, obs.el, 1.0), float)
+        miss = math.acos(max(-1.0, min(1.0, float(d @ v) / r)))
+        allowed = 6.0 * math.hypot(obs.sigma_rad, track.sigma_m / r) + 2e-3
+        if miss <= allowed:
+            self._inconsistent.pop(sid, None)
+            return True
+        n = self._inconsistent.get(sid, 0) + 1
+        self._inconsistent[sid] = n
+        if n == 1 or n % 50 == 0:
+            self.log("warning", sid, f"bearing {miss * 1e3:.1f} mrad off target {target}'s track "
+                                     f"(allowed {allowed * 1e3:.1f}): fused unlabelled")
+        if n == 24:  # about 3 s of a wrong lock at 8 Hz: send it back to searching
+            self.send(sid, "mode", mode="scan")
+            self.event("wrong_lock", station=sid, target=target, miss_mrad=miss * 1e3)
+        return False
 
     def _handle_preview(self, sid: str, prev) -> None:
         img = cv2.imdecode(np.frombuffer(prev.jpeg, np.uint8), cv2.IMREAD_UNCHANGED)
@@ -413,7 +470,7 @@ class Overview:
         for est in estimates:
             pos = np.asarray(est.position, float)
             vel = np.asarray(est.velocity, float)
-            cov = np.asarray(est.covariance, float)[:3, :3]
+            cov = np.asarray(est.covariance, float)[:3, :3] + self._systematic(pos, est.stations)
             lat, lon, alt = self.frame.to_geodetic(pos)
             lat, lon, alt = float(lat), float(lon), float(alt)
             try:

@@ -34,6 +34,7 @@ class Tasker:
         self._appearance: dict[str, bytes] = {}
         self._asked: dict[int, tuple[str, str]] = {}  # reply id -> (station, target) awaiting appearance
         self._cued: dict[tuple[str, str], float] = {}  # (station, target) -> time of the last cue
+        self._refreshed: dict[tuple[str, str], float] = {}
         self.handoffs: list[dict] = []
         self._lock = threading.RLock()  # adopt() comes from the console's threads, step() from the link thread
 
@@ -97,13 +98,22 @@ class Tasker:
             seeing = {s for s, o in per_station.items() if self.ov.clock() - o.t < RECENT_S}
             if not seeing:
                 continue
+            # stations searching for this target get the newest geometry about once a second
+            refresh = [sid for sid, v in views.items()
+                       if sid not in seeing and v.link == "up" and v.status is not None and v.status.mode == "cue"
+                       and (sid, target) in self._cued and now - self._refreshed.get((sid, target), -1e9) >= 1.0]
             candidates = [sid for sid, v in views.items()
                           if sid not in seeing and v.link == "up" and v.status is not None
                           and v.status.mode == "scan"
                           and now - self._cued.get((sid, target), -1e9) > self.cooldown_s]
-            if not candidates:
+            if not candidates and not refresh:
                 continue
             track = self._track_for(target, tracks)
+            for sid in refresh:
+                self._refreshed[(sid, target)] = now
+                self.ov.send(sid, "cue", target=target, **self._cue_geometry(target, track, per_station, seeing))
+            if not candidates:
+                continue
             if track is not None and len(track.stations) >= 2:
                 ranked = rank_stations(track.position_enu, track.velocity_enu,
                                        {sid: (v.geometry, v.camera) for sid, v in views.items()},
@@ -121,6 +131,17 @@ class Tasker:
                     self._cue(sid, target, now, ray={"origin": origin.tolist(), "direction": d.tolist(),
                                                      "range_min": self.ray_range_m[0],
                                                      "range_max": self.ray_range_m[1]}, why=f"bearing of {src}")
+
+    def _cue_geometry(self, target: str, track, per_station: dict, seeing: set) -> dict:
+        """The newest geometry of a target for a cue: the fused track when there is one,
+        else the bearing ray of a station that sees it."""
+        if track is not None and len(track.stations) >= 2:
+            return {"position": track.position_enu.tolist(), "velocity": track.velocity_enu.tolist()}
+        src = min(seeing)
+        obs = per_station[src]
+        d = np.asarray(geodesy.aer_to_enu(obs.az, obs.el, 1.0), float)
+        return {"ray": {"origin": self.ov._views[src].position_enu.tolist(), "direction": d.tolist(),
+                        "range_min": self.ray_range_m[0], "range_max": self.ray_range_m[1]}}
 
     def _track_for(self, target: str, tracks: dict):
         if target in tracks:

@@ -36,9 +36,10 @@ class StationDevices:
 
     @classmethod
     def open(cls, uris: dict[str, str], clock: Callable[[], float] = time.time,
-             camera: Camera | None = None) -> "StationDevices":
+             camera: Camera | None = None, zoom_calibration=None) -> "StationDevices":
         """Open every device in ``uris`` (kind -> URI); ``camera`` replaces the camera URI
-        (a rendered camera of the simulator lives in this process)."""
+        (a rendered camera of the simulator lives in this process); ``zoom_calibration``
+        is the lens's position -> focal length table (a real lens needs its own)."""
         opened: list = []
 
         def required(kind: str, opener):
@@ -63,7 +64,7 @@ class StationDevices:
         devs = cls(ptu=ptu, camera=cam, uris=dict(uris))
         for kind, opener in (("gps", lambda u: open_gps(u, clock=clock)),
                              ("inclinometer", lambda u: open_inclinometer(u, clock=clock)),
-                             ("zoom", lambda u: open_zoom(u, clock=clock))):
+                             ("zoom", lambda u: open_zoom(u, calibration=zoom_calibration, clock=clock))):
             if kind not in uris:
                 continue
             try:

@@ -14,6 +14,7 @@ halted (after a halt command or when the overview link is lost while it was in c
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
@@ -30,7 +31,7 @@ from ols_app.engine.errors import GeometryError, OlsError
 from ols_app.engine.precision import AngularBudget
 from ols_app.engine.steering import RateServo, ScanConfig, ServoConfig, Stare, ray_search_points, scan_pattern
 from ols_app.engine.vision.appearance import AppearanceModel
-from ols_app.engine.vision.detection import Detection, SkyDetector
+from ols_app.engine.vision.detection import Detection, DetectorConfig, SkyDetector
 from ols_app.engine.vision.egomotion import rotation_homography
 from ols_app.engine.vision.skymask import horizon_mask
 from ols_app.engine.vision.tracker import LongTermTracker, TrackResult, TrackState
@@ -55,9 +56,15 @@ class WorkerOptions:
     lost_timeout_s: float = 3.0  # a lost track gives up after this long
     min_elevation: float = math.radians(1.0)  # detections below this (ground, skyline, LEDs) are ignored
     settle_rad: float = math.radians(0.05)  # scan: the PTU has arrived when this close
-    cue_dwell_s: float = 1.8
-    cue_timeout_s: float = 25.0
+    cue_dwell_s: float = 2.5
+    move_timeout_s: float = 8.0  # a slew not finished by then is commanded again
+    cue_timeout_s: float = 40.0
     track_box_min_px: float = 9.0
+    # significance (in local sigmas) a confirmed detection needs to start a track on its
+    # own while scanning; cloud texture confirms now and then at 5-8, a drone in view
+    # scores well above; a cued search, which knows where to look, accepts less
+    auto_track_score: float = 12.0
+    cue_track_score: float = 6.0
     scan: ScanConfig | None = None
     servo: ServoConfig = field(default_factory=ServoConfig)
 
@@ -85,7 +92,7 @@ class StationWorker:
                                           ptu_resolution=opts.ptu_resolution, heading_sigma=opts.heading_sigma,
                                           level_sigma=opts.level_sigma)
         self._sigma_other = float(budget.total)
-        self.detector = SkyDetector()
+        self.detector = SkyDetector(detector_config_for(devices.camera.frame_rate or 30.0))
         self.tracker: LongTermTracker | None = None
         self.servo = RateServo(self.options.servo)
         self.mode = "idle"
@@ -110,6 +117,7 @@ class StationWorker:
         self._scan: list[Stare] = []
         self._scan_i = 0
         self._goal: tuple[float, float] | None = None
+        self._goal_t = 0.0
         self._settled_at: float | None = None
         self._cue: dict | None = None
         self._cue_points: list[np.ndarray] = []
@@ -154,8 +162,15 @@ class StationWorker:
         self._shape = image.shape
         homography = None if self._pose_prev is None else rotation_homography(self.camera, self._pose_prev, pose)
         self._pose_prev = pose
-        mask = self._sky_mask(pose, image.shape)
-        self._detections = self.detector.update(image, homography=homography, mask=mask)
+        # Detection runs while looking for something: not while a track holds the view (the
+        # tracker carries it) nor while slewing between stares (the background restarts on
+        # arrival), which also keeps a station's CPU for the frames that matter.
+        slewing = self.mode in ("scan", "cue") and self._goal is not None and not self._arrived(t)
+        if self.mode in ("track", "halted") or slewing:
+            self._detections = []
+        else:
+            mask = self._sky_mask(pose, image.shape)
+            self._detections = self.detector.update(image, homography=homography, mask=mask)
         self._last_image, self._last_frame_id, self._last_t = image, frame.frame_id, t
         self._count_fps(t)
         if self.tracker is not None:
@@ -263,6 +278,7 @@ class StationWorker:
 
     def _go(self, pan: float, tilt: float) -> None:
         self._goal = (pan, tilt)
+        self._goal_t = self.clock()
         self._settled_at = None
         self._rates = (0.0, 0.0)
         try:
@@ -280,6 +296,10 @@ class StationWorker:
                 self._settled_at = t
                 self.detector.reset()
             return True
+        if self.clock() - self._goal_t > self.options.move_timeout_s:  # a lost command: ask again
+            _log.warning("station %s: PTU not at (%.4f, %.4f) after %.0f s: moving again", self.id,
+                         *self._goal, self.options.move_timeout_s)
+            self._go(*self._goal)
         return False
 
     def _scan_step(self, t: float) -> None:
@@ -291,7 +311,7 @@ class StationWorker:
         if not self._arrived(t):
             return
         det = self._best_detection()
-        if det is not None:
+        if det is not None and det.score >= self.options.auto_track_score:
             self._start_track(self._last_image, self._box_for(det), t)
             return
         if t - self._settled_at >= self._scan[self._scan_i].dwell:
@@ -322,6 +342,9 @@ class StationWorker:
 
     # ------------------------------------------------------------------ cueing
     def _start_cue(self, args: dict) -> None:
+        if self.mode == "cue" and self._cue is not None and args.get("target") == self._cue["target"]:
+            self._cue["gate"] = self._cue_gate(args)  # a refresh: newer geometry, same stares
+            return
         eye = kin.camera_pose(self.geom, *self._angles)[:3, 3]
         points: list[np.ndarray] = []
         if args.get("position") is not None:
@@ -345,7 +368,7 @@ class StationWorker:
         if not reachable:
             raise OlsError(f"cue: station {self.id} cannot reach the cued direction within its joint limits")
         self._cue = {"target": args.get("target"), "points": reachable, "i": 0, "t0": self.clock(),
-                     "velocity": args.get("velocity")}
+                     "velocity": args.get("velocity"), "gate": self._cue_gate(args)}
         if args.get("appearance"):
             try:
                 self._appearance = AppearanceModel.from_bytes(bytes(args["appearance"]))
@@ -355,6 +378,41 @@ class StationWorker:
         self._track = None
         self._set_mode("cue")
         self._go(reachable[0][1].pan, reachable[0][1].tilt)
+
+    @staticmethod
+    def _cue_gate(args: dict) -> dict:
+        """What a detection must agree with to be the cued target: the world points it must
+        project near (a sampled bearing ray, or the predicted position), and how near."""
+        if args.get("position") is not None:
+            p = np.asarray(args["position"], float)
+            v = np.asarray(args.get("velocity") or (0.0, 0.0, 0.0), float)
+            return {"points": np.array([p + v * k for k in np.linspace(0.0, 1.0, 5)]), "min_px": 15.0}
+        if args.get("ray") is not None:
+            ray = args["ray"]
+            o, d = np.asarray(ray["origin"], float), np.asarray(ray["direction"], float)
+            d = d / np.linalg.norm(d)
+            r = np.geomspace(float(ray.get("range_min", 200.0)), float(ray.get("range_max", 4000.0)), 400)
+            return {"points": o + r[:, None] * d, "min_px": 15.0}
+        return {"points": None, "min_px": math.inf}
+
+    def _gate_distance(self, det: Detection) -> float:
+        """Pixels from a detection to the cue's projected points (inf when the cue has none
+        in view, 0 when the cue gives no geometry)."""
+        gate = self._cue["gate"] if self._cue else None
+        if gate is None or gate["points"] is None:
+            return 0.0
+        uv = kin.world_to_pixel(self.geom, self.camera, *self._angles, gate["points"])
+        ok = np.all(np.isfinite(uv), axis=1)
+        if not np.any(ok):
+            return math.inf
+        uv = uv[ok]
+        if len(uv) == 1:
+            return float(np.hypot(*(uv[0] - (det.u, det.v))))
+        a, b = uv[:-1], uv[1:]
+        p = np.array([det.u, det.v])
+        ab = b - a
+        tt = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0, 1)
+        return float(np.min(np.linalg.norm(a + tt[:, None] * ab - p, axis=1)))
 
     def _cue_step(self, t: float) -> None:
         cue = self._cue
@@ -384,9 +442,14 @@ class StationWorker:
             return None
         diag = math.hypot(self.camera.width, self.camera.height)
         best, best_cost = None, math.inf
+        gate_px = self._cue["gate"]["min_px"] if self._cue else math.inf
         for d in self._detections:
-            cost = math.hypot(d.u - predicted_uv[0], d.v - predicted_uv[1]) / diag if np.all(np.isfinite(predicted_uv)) \
-                else 0.5
+            if d.score < self.options.cue_track_score:
+                continue
+            miss = self._gate_distance(d)
+            if miss > gate_px:
+                continue  # not where the cue says the target is: cloud texture, a bird, another target
+            cost = miss / diag
             if self._appearance is not None and self._last_image is not None:
                 x, y, w, h = self._box_for(d)
                 pad = 2 * max(w, h)
@@ -571,6 +634,18 @@ class StationWorker:
             station=self.id, t=t, frame_id=int(frame_id), jpeg=jpeg.tobytes(), width=int(small.shape[1]),
             height=int(small.shape[0]), scale=float(scale), overlay=overlay,
             az=math.atan2(d[0], d[1]) % (2 * math.pi), el=math.atan2(d[2], math.hypot(d[0], d[1])), pan=pan, tilt=tilt))
+
+
+def detector_config_for(fps: float) -> DetectorConfig:
+    """The detector's defaults are frame counts and per-frame motions at 30 frames/s;
+    a slower camera sees the same target move further per frame and needs fewer frames
+    for the same time, so the windows shrink and the motion gates grow with 30/fps."""
+    k = max(1.0, 30.0 / float(fps))
+    d = DetectorConfig()
+    return dataclasses.replace(
+        d, window_frames=max(8, round(d.window_frames / k)), moving_window_frames=max(4, round(d.moving_window_frames / k)),
+        min_age_frames=max(4, round(d.min_age_frames / k)), max_speed_px=d.max_speed_px * k,
+        gate_px=d.gate_px * math.sqrt(k))
 
 
 def _angle_between(a: np.ndarray, b: np.ndarray) -> float:

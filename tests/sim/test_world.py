@@ -74,9 +74,11 @@ def test_the_camera_sees_what_the_ptu_really_points_at(world):
     uv = st.renderer.project(truth.pose, led)
     img = frame.image.astype(float)
     x, y = int(round(uv[0])), int(round(uv[1]))
+    # the same exposure rendered without the LED (same noise draw) is the exact background
+    others = [o for o in world.objects(truth.t, "T1") if o.id != "led-O"]
+    bg_img = st.renderer.render(truth.pose, truth.t, others, frame_index=st._frames - 1).astype(float)
     win = img[y - 4:y + 5, x - 4:x + 5]
-    bg = np.median(img[y - 15:y + 16, x - 15:x + 16])
-    w = np.clip(win - bg, 0, None)
+    w = np.clip(win - bg_img[y - 4:y + 5, x - 4:x + 5], 0, None)
     assert w.max() > 40, "the LED is not visible"
     yy, xx = np.mgrid[y - 4:y + 5, x - 4:x + 5]
     c = np.array([(w * xx).sum() / w.sum(), (w * yy).sum() / w.sum()])

@@ -1,0 +1,607 @@
+"""Per-pixel model of the sky behind small targets: running mean and deviation over a window.
+
+As meteor networks do, every pixel's recent mean is the prediction of the next frame and
+the deviation of the residual (frame minus mean) sets the detection threshold locally,
+in units of sigma: noisier sky, moving cloud edges and a bright horizon all get a higher
+threshold in DN, the clear sky a low one.
+
+- The mean is kept at full resolution (float32), an exponential running mean with a
+  window of ``window_frames`` (``moving_window_frames`` while the pan-tilt unit turns:
+  every resampling of the model blurs it a little, a short window keeps that blur small).
+- The deviation is that of the FILTERED residual (a 3x3 binomial, the detector's matched
+  filter for a small target), kept per cell of ``cell_px`` x ``cell_px`` pixels: the mean
+  of the squared significance in a cell, winsorised at ``clip_sigma`` so that a target
+  moves it little, rescales the cell's variance (by at most three times a frame while
+  the camera is still). The significance is taken against the largest variance of the
+  3 x 3 cells round a pixel, so a target next to a cloud edge is judged against the
+  edge's deviation; pixels off the caller's sky mask do not count.
+- Start: the first ``min_age_frames`` frames are kept and the model starts from their
+  per-pixel median (a target that moves off its pixels within half of them leaves no
+  trace in it); the deviation from the median over those frames of each cell's residuals
+  (a passing target does not count), capped at three times that of the cells round it
+  (a slow target present throughout does not either).
+- Ego-motion: with the homography prev -> cur of the PTU's rotation, the mean, the
+  variances and every cell's age are warped into the new view; cells that enter the view
+  start a new mean (window growing from one frame), a cautious deviation learnt fast,
+  and are not searched until they are ``min_age_frames`` old. Each warp blurs the mean a
+  little (bilinear resampling): while the unit turns the prediction is the mean less
+  kappa times its Laplacian, kappa fitted to every frame (the blur's half-variance).
+- Hold: where the caller reports a target (``hold`` boxes), the mean learns at
+  ``hold_factor`` of its rate, so that a slow target is not absorbed into its own
+  background; where it reports a still target found in the background (``inpaint``), the
+  mean is redrawn from round it. The pixels of candidates (``exclude`` boxes) count as
+  plain noise in the deviation, so that a target does not raise its own threshold; the
+  rest of their cells learn as usual, so a structure that outgrows its box (a cloud edge
+  the held mean lags behind) raises the threshold and lets go.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from scipy.stats import chi2
+
+from ols_app.engine.vision.egomotion import check_homography, is_identity, scaled_homography
+from ols_app.engine.vision.errors import VisionError
+from ols_app.engine.vision.image import default_noise_floor
+
+F32 = NDArray[np.float32]
+PixelRange = tuple[int, int, int, int]  # c0, r0, c1, r1 (end exclusive)
+
+#: The detector's matched filter: a 3x3 binomial kernel (separable 1-2-1 / 4).
+BINOMIAL = np.array([0.25, 0.5, 0.25], np.float32)
+#: Sum of the squared 2-D kernel weights: white noise of variance s2 has s2 * this after it.
+FILTER_VARIANCE_GAIN = float(np.sum(np.outer(BINOMIAL, BINOMIAL) ** 2))
+
+
+def matched_filter(r: F32, dst: F32 | None = None) -> F32:
+    """The detector's 3x3 binomial filter of a float32 image."""
+    return cv2.sepFilter2D(r, cv2.CV_32F, BINOMIAL, BINOMIAL, dst=dst, borderType=cv2.BORDER_REPLICATE)
+
+
+def clipped_chi2_mean(clip_sigma: float) -> float:
+    """E[min(z^2, c^2)] for a standard normal z: the winsorised squared significance."""
+    c2 = clip_sigma**2
+    # E[z^2; z^2 < c2] = P(chi2_3 < c2) (a chi2_1 identity), plus c2 * P(z^2 >= c2)
+    return float(chi2.cdf(c2, 3) + c2 * chi2.sf(c2, 1))
+
+
+_QUAD = 15  # side of the four boxes the local sky is taken from
+_QUAD_OFFSET = 12  # their centres' offset from the pixel along each axis
+# The residual against a plane extended 17 px from its box carries the plane's own
+# error and the quietest box's plane is the one chosen: the residual's variance is this
+# many times the boxes' (measured on white noise, any level).
+_SPATIAL_VAR_GAIN = 1.54
+# Median over frames of a cell's mean winsorised squared significance, over its mean,
+# for white noise (the per-frame means are skewed, and each frame is part of the median
+# it is compared to); measured.
+_MEDIAN_OF_MEANS = 0.92
+#: How far from a pixel spatial_maps looks, px.
+SPATIAL_REACH = _QUAD_OFFSET + _QUAD // 2
+
+
+def spatial_maps(f: F32, floor_var: float) -> tuple[F32, F32, F32, F32]:
+    """Spatial residual, filtered residual, squared significance and local variance.
+
+    The local sky round a pixel is taken from four 15 x 15 boxes centred 12 px off it
+    diagonally (they leave out the pixel's own 9 px wide cross, so a blob up to ~10 px
+    does not count in its own background). In each box a plane is fitted to the filtered
+    frame (the sky has gradients); the box whose frame deviates least from its plane gives
+    the background (its plane, extended to the pixel) and the deviation, so an edge (the
+    horizon, a cloud) on one side does not hide a blob on the other. The smallest of four
+    variances is low by about 8 % for plain noise; it is corrected."""
+    ff = matched_filter(f)
+    q, o = _QUAD, _QUAD_OFFSET
+    n = float(q * q)
+    half = q // 2
+    ramp = np.arange(-half, half + 1, dtype=np.float32)
+    ones = np.ones(q, np.float32)
+    sxx = float(q * np.sum(ramp * ramp))  # sum of dx^2 over a box (= sum of dy^2)
+    m = cv2.blur(ff, (q, q), borderType=cv2.BORDER_REFLECT)
+    m2 = cv2.blur(ff * ff, (q, q), borderType=cv2.BORDER_REFLECT)
+    # correlation with dx and dy over the box: the plane's slopes times sxx
+    gx = cv2.sepFilter2D(ff, cv2.CV_32F, ramp, ones, borderType=cv2.BORDER_REFLECT)
+    gy = cv2.sepFilter2D(ff, cv2.CV_32F, ones, ramp, borderType=cv2.BORDER_REFLECT)
+    bx, by = gx / np.float32(sxx), gy / np.float32(sxx)
+    var = (m2 - m * m) - (bx * gx + by * gy) / np.float32(n)
+    var *= np.float32(n / (n - 3.0))
+    h, w = f.shape
+    pad = o
+    planes = [cv2.copyMakeBorder(a_, pad, pad, pad, pad, cv2.BORDER_REFLECT) for a_ in (var, m, bx, by)]
+    # the quietest box gives the background, all four the deviation (one quiet patch
+    # inside textured clouds does not make the clouds quiet)
+    v1 = vsum = best_m = None
+    for dy in (-o, o):
+        for dx in (-o, o):
+            vv, mm, xx, yy = (a_[pad + dy:pad + dy + h, pad + dx:pad + dx + w] for a_ in planes)
+            # the box's plane at the pixel, dx, dy px from the box's centre
+            pm = cv2.scaleAdd(yy, float(-dy), cv2.scaleAdd(xx, float(-dx), mm))
+            if v1 is None:
+                v1, vsum, best_m = vv.copy(), vv.copy(), pm
+                continue
+            lower = cv2.compare(vv, v1, cv2.CMP_LT)
+            cv2.copyTo(pm, lower, best_m)
+            cv2.min(vv, v1, dst=v1)
+            cv2.add(vsum, vv, dst=vsum)
+    assert vsum is not None and best_m is not None
+    var = np.maximum(vsum * np.float32(_SPATIAL_VAR_GAIN / 4.0), np.float32(floor_var))
+    rf = ff - best_m
+    r = f - best_m
+    return r, rf, rf * rf / var, var
+
+
+def _positive(name: str, value: Any, integer: bool = False, allow_zero: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise VisionError(f"{name} must be a {'integer' if integer else 'number'}, got {value!r}")
+    if integer and float(value) != int(value):
+        raise VisionError(f"{name} must be an integer, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v) or v < 0.0 or (v == 0.0 and not allow_zero):
+        raise VisionError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
+    return v
+
+
+class SkyBackground:
+    """Running mean and deviation of a sky camera's frames, compensated for PTU rotation.
+
+    Call per frame: :meth:`begin` (checks the frame, warps the model), :meth:`significance`
+    (residual, filtered residual and squared significance of the frame against the
+    model), :meth:`candidates`, then :meth:`update` (learns the frame). Units: DN of the
+    input images.
+    """
+
+    def __init__(self, window_frames: int = 30, moving_window_frames: int = 10, cell_px: int = 4,
+                 clip_sigma: float = 3.0, min_sigma_dn: float | None = None, spread_cells: int = 1,
+                 min_age_frames: int = 8, hold_factor: float = 0.1):
+        self.window_frames = int(_positive("window_frames", window_frames, integer=True))
+        self.moving_window_frames = int(_positive("moving_window_frames", moving_window_frames, integer=True))
+        self.cell_px = int(_positive("cell_px", cell_px, integer=True))
+        self.clip_sigma = _positive("clip_sigma", clip_sigma)
+        self.min_sigma_dn = None if min_sigma_dn is None else _positive("min_sigma_dn", min_sigma_dn)
+        self.spread_cells = int(_positive("spread_cells", spread_cells, integer=True, allow_zero=True))
+        self.min_age_frames = int(_positive("min_age_frames", min_age_frames, integer=True, allow_zero=True))
+        self.hold_factor = _positive("hold_factor", hold_factor, allow_zero=True)
+        if self.hold_factor > 1.0:
+            raise VisionError(f"hold_factor must be within [0, 1], got {hold_factor!r}")
+        self._clip_mean = clipped_chi2_mean(self.clip_sigma)
+        k = 2 * self.spread_cells + 1
+        self._spread_kernel = np.ones((k, k), np.uint8)
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget everything (a new stream)."""
+        self.shape: tuple[int, int] | None = None
+        self.dtype: np.dtype | None = None
+        self.frames = 0
+        self.moving = False
+        self.sharpen = 0.0  # kappa of the last frame's blur correction (moving), px^2
+        self.mean: F32 | None = None
+        self.var: F32 | None = None  # filtered-residual variance per cell
+        self.age: F32 | None = None  # frames each cell has been in view
+        # the first min_age_frames frames, their homographies to the newest one and the
+        # candidates' pixel ranges in each: the model starts from their per-pixel median
+        self._warm: list[tuple[NDArray[Any], NDArray[np.float64] | None, list[PixelRange]]] = []
+        self._mask_u8: NDArray[np.uint8] | None = None  # 1 on the sky, when given
+        self._sky_cells: NDArray[np.float32] | None = None  # fraction of sky per cell
+
+    @property
+    def cells(self) -> tuple[int, int]:
+        """(rows, cols) of the cell grid."""
+        assert self.shape is not None
+        h, w = self.shape
+        return math.ceil(h / self.cell_px), math.ceil(w / self.cell_px)
+
+    @property
+    def ready(self) -> bool:
+        """True once the model exists (after the first ``min_age_frames`` frames, whose
+        per-pixel median starts it) and the frame can be searched against it."""
+        return self.frames >= max(self.min_age_frames, 1)
+
+    def _floor_var(self) -> float:
+        assert self.dtype is not None
+        floor = default_noise_floor(self.dtype) if self.min_sigma_dn is None else self.min_sigma_dn
+        return floor * floor * FILTER_VARIANCE_GAIN
+
+    def _start(self, image: NDArray[Any]) -> None:
+        """Build the model from the warm-up frames: the mean is their per-pixel median (a
+        target that moves off its pixels within half of them leaves no trace), the
+        deviation their residuals against it (candidates left out), both in the newest
+        frame's view; cells not seen in every warm-up frame start younger."""
+        h, w = image.shape
+        ch, cw = self.cells
+        self._col_cell = (np.arange(w) * cw) // w
+        self._row_cell = (np.arange(h) * ch) // h
+        self._r = np.empty((h, w), np.float32)
+        self._rf = np.empty((h, w), np.float32)
+        self._z2 = np.empty((h, w), np.float32)
+        self._tmp = np.empty((h, w), np.float32)
+        self._floor = np.float32(self._floor_var())
+        n = len(self._warm)
+        stack = np.empty((n, h, w), image.dtype)
+        seen = np.full((h, w), n, np.float32)
+        ones = np.ones((h, w), np.uint8)
+        for i, (f, t, _) in enumerate(self._warm):
+            if t is None:
+                stack[i] = f
+            else:
+                stack[i] = cv2.warpPerspective(f, t, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+                seen -= 1.0 - cv2.warpPerspective(ones, t, (w, h), flags=cv2.INTER_NEAREST,
+                                                  borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        stack.sort(axis=0)
+        lo, hi = stack[(n - 1) // 2].astype(np.float32), stack[n // 2].astype(np.float32)
+        self.mean = (lo + hi) * np.float32(0.5)
+        del stack
+        age = cv2.resize(seen, (cw, ch), interpolation=cv2.INTER_AREA)
+        self.age = cv2.erode(np.floor(age), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE)
+        # deviation: every warm-up frame's filtered residual against the median (seen
+        # from that frame's view, as new frames will be compared with the model); per cell
+        # the median over the frames of the winsorised mean square, a candidate's pixels
+        # counted as plain noise. Two passes: winsorised against the frame's overall noise
+        # level first (from its high-pass), then against that first estimate, so that
+        # clouds get their own level and a target the first.
+        self.var = np.zeros((ch, cw), np.float32)
+        self._prior(image, np.ones((ch, cw), bool))
+        level = float(np.median(self.var))
+        self._floor = np.float32(self._floor_var())
+        squares = []
+        for f, t, ex in self._warm:
+            if t is None:
+                cv2.subtract(f, self.mean, dst=self._r, dtype=cv2.CV_32F)
+            else:
+                mean_i = cv2.warpPerspective(self.mean, np.linalg.inv(t), (w, h), flags=cv2.INTER_LINEAR,
+                                             borderMode=cv2.BORDER_REPLICATE)
+                cv2.subtract(f, mean_i, dst=self._r, dtype=cv2.CV_32F)
+            matched_filter(self._r, dst=self._rf)
+            squares.append((cv2.multiply(self._rf, self._rf), t, ex))
+        c2 = float(self.clip_sigma**2)
+        scale = n / max(n - 1.0, 1.0) / (self._clip_mean * _MEDIAN_OF_MEANS)
+        base = np.full((ch, cw), max(level, float(self._floor)), np.float32)
+        for _ in range(2):
+            per_frame = []
+            for sq, t, ex in squares:
+                base_i = base if t is None else cv2.warpPerspective(
+                    base, scaled_homography(np.linalg.inv(t), cw / w, ch / h), (cw, ch),
+                    flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+                inv_i = cv2.resize(np.float32(1.0) / base_i, (w, h), interpolation=cv2.INTER_NEAREST)
+                cv2.multiply(sq, inv_i, dst=self._tmp)
+                cv2.min(self._tmp, c2, dst=self._tmp)
+                for c0, r0, c1, r1 in ex:
+                    self._tmp[r0:r1, c0:c1] = np.float32(self._clip_mean)
+                m = cv2.resize(self._tmp, (cw, ch), interpolation=cv2.INTER_AREA) * base_i
+                if t is not None:
+                    m = cv2.warpPerspective(m, scaled_homography(t, cw / w, ch / h), (cw, ch),
+                                            flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+                per_frame.append(m)
+            # the median over the frames: a target passing through a cell in fewer than
+            # half of them does not count
+            base = np.maximum(np.median(np.stack(per_frame), axis=0) * np.float32(scale), self._floor)
+        # a slow target present in every warm-up frame raises its few cells only: no cell
+        # starts above three times the median of the 5 x 5 cells round it (clouds raise
+        # whole areas and keep theirs)
+        local = cv2.medianBlur(base, 5)
+        base = np.minimum(base, np.float32(3.0) * local)
+        self.var = np.where(self.age >= n, base, np.float32(level)).astype(np.float32)
+        np.maximum(self.var, self._floor, out=self.var)
+        self._warm = []
+
+    # ------------------------------------------------------------------ per frame
+    def begin(self, image: NDArray[Any], homography: Any = None) -> None:
+        """Start a frame: check it against the model and warp the model by ``homography``
+        (prev -> cur pixels, the PTU's rotation; None when the unit is still)."""
+        if image.ndim != 2:
+            raise VisionError(f"image must be 2-D grey, got shape {image.shape}")
+        h = None if homography is None else check_homography(homography)
+        if self.shape is None:
+            self.shape = image.shape
+            self.dtype = image.dtype
+            self.moving = False
+            return
+        if image.shape != self.shape:
+            raise VisionError(
+                f"image size changed from {self.shape[1]}x{self.shape[0]} to "
+                f"{image.shape[1]}x{image.shape[0]} in the middle of a stream; reset() for a new one")
+        if image.dtype != self.dtype:
+            raise VisionError(f"image dtype changed from {self.dtype} to {image.dtype} in the middle of a stream")
+        self.moving = not is_identity(h, self.shape, tol_px=0.02)
+        if not self.ready:
+            if self.moving:
+                assert h is not None
+                self._warm = [(f, h if t is None else h @ t, ex) for f, t, ex in self._warm]
+            return
+        if self.moving:
+            assert h is not None
+            self._warp(h)
+            new = self.age < 0.5
+            if new.any():
+                # cells entering the view start from a cautious deviation (their
+                # neighbours' or twice the typical, the larger) and learn fast (update)
+                level = np.float32(2.0 * float(np.median(self.var)))
+                self.var[new] = np.maximum(self.var[new], level)
+
+    def _warp(self, h: NDArray[np.float64]) -> None:
+        assert self.shape is not None and self.mean is not None and self.var is not None and self.age is not None
+        rows, cols = self.shape
+        self.mean = cv2.warpPerspective(self.mean, h, (cols, rows), flags=cv2.INTER_LINEAR,
+                                        borderMode=cv2.BORDER_REPLICATE)
+        ch, cw = self.cells
+        hs = scaled_homography(h, cw / cols, ch / rows)
+        self.var = cv2.warpPerspective(self.var, hs, (cw, ch), flags=cv2.INTER_LINEAR,
+                                       borderMode=cv2.BORDER_REPLICATE)
+        age = cv2.warpPerspective(self.age, hs, (cw, ch), flags=cv2.INTER_NEAREST,
+                                  borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0)
+        # cells that entered the view, and their neighbours (which may hold new pixels
+        # too), start again
+        new = cv2.dilate((age < 0.0).astype(np.uint8), np.ones((3, 3), np.uint8))
+        age[new > 0] = 0.0
+        self.age = age
+
+    def _prior(self, image: NDArray[Any], cells: NDArray[np.bool_]) -> None:
+        """Deviation of cells from the frame itself: the high-pass residual (frame minus
+        its 3x3 binomial) per cell, winsorised at 3 sigma of its median over the region.
+        Exact for white noise, larger over textured clouds; its median over the frame is
+        the start's first noise level."""
+        assert self.var is not None
+        gain = 1.0 - 2.0 * float(BINOMIAL[1] ** 2) + FILTER_VARIANCE_GAIN  # white noise -> hp variance
+        c0, r0, c1, r1 = self._cells_to_pixels(cells)
+        f = image[r0:r1, c0:c1].astype(np.float32)
+        hp = f - matched_filter(f)
+        hp2 = hp * hp
+        s2 = float(np.median(hp2[::2, ::2])) / 0.4549 / gain  # median of chi2(1)
+        np.minimum(hp2, np.float32(self.clip_sigma**2 * gain * max(s2, 1e-6)), out=hp2)
+        cr0, cr1 = self._row_cell[r0], self._row_cell[r1 - 1] + 1
+        cc0, cc1 = self._col_cell[c0], self._col_cell[c1 - 1] + 1
+        m = cv2.resize(hp2, (int(cc1 - cc0), int(cr1 - cr0)), interpolation=cv2.INTER_AREA)
+        prior = np.maximum(m * np.float32(FILTER_VARIANCE_GAIN / (self._clip_mean * gain)), self._floor)
+        sub = self.var[cr0:cr1, cc0:cc1]
+        sel = cells[cr0:cr1, cc0:cc1]
+        sub[sel] = prior[sel]
+
+    def set_mask(self, mask: NDArray[np.bool_] | None) -> None:
+        """Where the sky is (bool, the image's shape; None: everywhere). Pixels off the sky
+        do not count in the deviation, and cells mostly off it do not spread theirs."""
+        if mask is None:
+            self._mask_u8 = self._sky_cells = None
+            return
+        assert self.shape is not None
+        m = mask.view(np.uint8)
+        self._mask_u8 = m
+        ch, cw = self.cells
+        self._sky_cells = cv2.resize(m.astype(np.float32), (cw, ch), interpolation=cv2.INTER_AREA)
+
+    def significance(self, image: NDArray[Any]) -> tuple[F32, F32, F32]:
+        """(residual, filtered residual, squared significance) of the frame (H, W float32
+        each; buffers reused by the next frame). The significance is against the larger
+        of the cell's own and its neighbours' variance (``spread_cells``)."""
+        assert self.mean is not None and self.var is not None and self.age is not None
+        r, rf, z2 = self._r, self._rf, self._z2
+        cv2.subtract(image, self.mean, dst=r, dtype=cv2.CV_32F)
+        self.sharpen = 0.0
+        if self.moving:
+            # every warp of the mean blurs it a little (bilinear resampling): predict the
+            # frame from the mean less kappa times its Laplacian, kappa fitted to the frame
+            # (least squares on a sparse grid: the blur's half-variance, px^2)
+            lap = cv2.Laplacian(self.mean, cv2.CV_32F, ksize=1)
+            ls, rs = lap[::4, ::4].ravel(), r[::4, ::4].ravel()
+            den = float(ls @ ls)
+            if den > 0.0:
+                self.sharpen = min(max(-float(rs @ ls) / den, 0.0), 2.0)
+                cv2.scaleAdd(lap, self.sharpen, r, dst=r)
+        matched_filter(r, dst=rf)
+        np.maximum(self.var, self._floor, out=self.var)
+        if self.spread_cells == 0:
+            spread = self.var
+        elif self._sky_cells is None:
+            spread = cv2.dilate(self.var, self._spread_kernel, borderType=cv2.BORDER_REPLICATE)
+        else:  # the ground's texture does not spread into the sky
+            sky = np.where(self._sky_cells > 0.5, self.var, self._floor)
+            spread = np.maximum(cv2.dilate(sky, self._spread_kernel, borderType=cv2.BORDER_REPLICATE), self.var)
+        self._spread = spread
+        rows, cols = self.shape  # type: ignore[misc]
+        cv2.multiply(rf, rf, dst=z2)
+        cv2.multiply(z2, cv2.resize(np.float32(1.0) / spread, (cols, rows), interpolation=cv2.INTER_NEAREST),
+                     dst=z2)
+        return r, rf, z2
+
+    def candidates(self, k_sigma: float) -> NDArray[np.uint8]:
+        """uint8 mask (255) of the pixels whose significance exceeds k_sigma (after
+        :meth:`significance`). Pixels younger than ``min_age_frames`` are left in (they
+        lie in thin strips along the edges while the unit turns): check :meth:`searchable`."""
+        return cv2.compare(self._z2, float(k_sigma) ** 2, cv2.CMP_GT)
+
+    def searchable(self, u: float, v: float) -> bool:
+        """True when the model has seen pixel (u, v) for ``min_age_frames`` frames."""
+        assert self.age is not None
+        return bool(self.age[self._cell(u, v)] >= self.min_age_frames)
+
+    def update(self, image: NDArray[Any], hold: Sequence[PixelRange] = (),
+               exclude: Sequence[PixelRange] = (),
+               inpaint: Sequence[tuple[int, int, int, int, float]] = ()) -> None:
+        """Learn the frame (after :meth:`significance`). ``hold``: pixel ranges (c0, r0,
+        c1, r1, end exclusive) of targets, where the mean learns slowly; ``exclude``: pixel
+        ranges of candidates (targets included), whose pixels count as plain noise in the
+        deviation; ``inpaint``: (c0, r0, c1, r1, sign) pixel ranges where the mean is redrawn
+        from a plane fitted round them (a still target found in the background; sign +1
+        bright, -1 dark)."""
+        if not self.ready:
+            self._warm.append((image.copy(), None, [tuple(b) for b in exclude]))  # type: ignore[misc]
+            self.frames += 1
+            if self.ready:
+                self._start(image)
+            return
+        assert self.mean is not None and self.var is not None and self.age is not None
+        window = self.moving_window_frames if self.moving else self.window_frames
+        alpha = 1.0 / window
+        age = self.age
+
+        # -- the mean: young cells learn faster (their window grows from one frame); the
+        # residual against the (warped) mean is at hand from significance()
+        young = age < (window - 1)
+        saved = [self.mean[r0:r1, c0:c1].copy() for c0, r0, c1, r1 in hold]
+        if not young.any():
+            cv2.accumulateWeighted(image, self.mean, alpha)
+        elif young.all() and float(age.min()) == float(age.max()):
+            # the first frames of a stream: one rate for the whole frame
+            cv2.accumulateWeighted(image, self.mean, max(1.0 / (float(age.flat[0]) + 1.0), alpha))
+        else:
+            # the young cells (entering the view) faster, the rest at the window's rate
+            rate_cells = self._young_rate(age, alpha)
+            rois = self._young_rois(young)
+            saved_y = [self.mean[r0:r1, c0:c1].copy() for c0, r0, c1, r1 in rois]
+            cv2.accumulateWeighted(image, self.mean, alpha)
+            for (c0, r0, c1, r1), old in zip(rois, saved_y):
+                a = self._expand(rate_cells, c0, r0, c1, r1)
+                self.mean[r0:r1, c0:c1] = old + a * self._r[r0:r1, c0:c1]
+        if hold:
+            # a target's pixels learn at hold_factor of their rate
+            rate_cells = self._young_rate(age, alpha) * np.float32(self.hold_factor)
+            for (c0, r0, c1, r1), old in zip(hold, saved):
+                rate = self._expand(rate_cells, c0, r0, c1, r1)
+                self.mean[r0:r1, c0:c1] = old + rate * (image[r0:r1, c0:c1].astype(np.float32) - old)
+
+        for c0, r0, c1, r1, sign in inpaint:
+            self._inpaint(c0, r0, c1, r1, sign)
+
+        # -- the deviation, per cell, at the window's rate: rescaled by the winsorised mean
+        # squared significance; a candidate's own pixels count as plain noise, the rest of
+        # its cells as they are. The significance is against the spread variance, so in a
+        # cell quieter than its neighbours the clip sits higher; it is rescaled to the
+        # cell's own variance.
+        ch, cw = self.cells
+        tmp = self._tmp
+        cv2.min(self._z2, float(self.clip_sigma**2), dst=tmp)
+        for c0, r0, c1, r1 in list(hold) + list(exclude):
+            tmp[r0:r1, c0:c1] = np.float32(self._clip_mean)
+        if self._mask_u8 is None:
+            m = cv2.resize(tmp, (cw, ch), interpolation=cv2.INTER_AREA)
+        else:  # off the sky: counted as plain noise
+            cv2.multiply(tmp, self._mask_u8, dst=tmp, dtype=cv2.CV_32F)
+            m = cv2.resize(tmp, (cw, ch), interpolation=cv2.INTER_AREA)
+            assert self._sky_cells is not None
+            m += np.float32(self._clip_mean) * (np.float32(1.0) - self._sky_cells)
+        # var <- var (1 - a) + a m spread / E  (m spread: the cell's mean squared residual)
+        # the frame's estimate of a cell's variance counts at most three times the current
+        # one while the camera is still: a target not yet found raises its own threshold
+        # slowly, and the deviation still triples within about half a window when clouds
+        # come in. While it turns, new clutter comes into view all the time: no limit but
+        # the winsorisation's.
+        est = cv2.multiply(m, self._spread, scale=1.0 / self._clip_mean)
+        if not self.moving:
+            cv2.min(est, cv2.multiply(self.var, 3.0), dst=est)
+        if float(age.min()) >= self.min_age_frames:
+            self.var = cv2.addWeighted(self.var, 1.0 - alpha, est, alpha, 0.0)
+        else:
+            # cells that entered the view since the model started learn at 1 / age until
+            # they are searched; none before age 1
+            fast = np.maximum(np.float32(1.0) / np.maximum(age, np.float32(1.0)), np.float32(alpha))
+            a_v = np.where(age >= self.min_age_frames, np.float32(alpha),
+                           np.where(age >= 1.0, fast, np.float32(0.0))).astype(np.float32)
+            self.var = self.var * (np.float32(1.0) - a_v) + a_v * est
+        np.add(age, np.float32(1.0), out=age)
+        self.frames += 1
+
+    def _inpaint(self, c0: int, r0: int, c1: int, r1: int, sign: float, ring: int = 2) -> None:
+        """The mean inside the pixel range redrawn as a plane fitted to a ring round it.
+
+        The fit leaves out ring pixels on the target's side of the plane (brighter, for a
+        bright target) by more than twice the fit's deviation, twice: the horizon or a
+        cloud beside the target is not taken for its background."""
+        assert self.mean is not None
+        rows, cols = self.mean.shape
+        a0, b0, a1, b1 = max(c0 - ring, 0), max(r0 - ring, 0), min(c1 + ring, cols), min(r1 + ring, rows)
+        win = self.mean[b0:b1, a0:a1].astype(np.float64)
+        yy, xx = np.mgrid[b0:b1, a0:a1]
+        use = ~((xx >= c0) & (xx < c1) & (yy >= r0) & (yy < r1))
+        coef = None
+        for _ in range(3):
+            if use.sum() < 6:
+                break
+            a = np.stack([np.ones(int(use.sum())), xx[use] - c0, yy[use] - r0], axis=1).astype(float)
+            coef, *_ = np.linalg.lstsq(a, win[use], rcond=None)
+            fit = coef[0] + coef[1] * (xx - c0) + coef[2] * (yy - r0)
+            dev = (win - fit)[use]
+            spread = max(float(np.sqrt(np.mean(dev * dev))), 1.0)
+            keep = use & ((win - fit) * sign < 2.0 * spread)
+            if keep.sum() == use.sum():
+                break
+            use = keep
+        if coef is None:
+            return
+        gy, gx = np.mgrid[r0:r1, c0:c1]
+        self.mean[r0:r1, c0:c1] = (coef[0] + coef[1] * (gx - c0) + coef[2] * (gy - r0)).astype(np.float32)
+
+    # ------------------------------------------------------------------ cells
+    def _young_rate(self, age: F32, alpha: float) -> F32:
+        """Per-cell learning rate of the mean: 1 / (age + 1), at least alpha."""
+        return np.maximum(np.float32(1.0) / (age + np.float32(1.0)), np.float32(alpha))
+
+    def _young_rois(self, cells: NDArray[np.bool_], slab: int = 48, gap: int = 8) -> list[PixelRange]:
+        """Pixel ranges covering the True cells: per slab of cell rows, one range per run of
+        columns holding True cells (runs closer than ``gap`` cells merged). Cells entering
+        the view lie along the edges: a few thin ranges instead of the whole frame."""
+        out = []
+        ch = cells.shape[0]
+        for s0 in range(0, ch, slab):
+            band = cells[s0:s0 + slab]
+            cols = np.nonzero(band.any(axis=0))[0]
+            if cols.size == 0:
+                continue
+            rws = np.nonzero(band.any(axis=1))[0]
+            split = np.nonzero(np.diff(cols) > gap)[0]
+            starts = np.concatenate([[cols[0]], cols[split + 1]])
+            ends = np.concatenate([cols[split], [cols[-1]]])
+            r0 = int(np.searchsorted(self._row_cell, s0 + rws[0]))
+            r1 = int(np.searchsorted(self._row_cell, s0 + rws[-1], side="right"))
+            for a, b in zip(starts, ends):
+                c0 = int(np.searchsorted(self._col_cell, a))
+                c1 = int(np.searchsorted(self._col_cell, b, side="right"))
+                out.append((c0, r0, c1, r1))
+        return out
+
+    def _cells_to_pixels(self, cells: NDArray[np.bool_]) -> PixelRange:
+        """Pixel range (c0, r0, c1, r1) of the bounding box of the True cells."""
+        yr, yc = np.nonzero(cells.any(axis=1))[0], np.nonzero(cells.any(axis=0))[0]
+        c0 = int(np.searchsorted(self._col_cell, yc[0]))
+        c1 = int(np.searchsorted(self._col_cell, yc[-1], side="right"))
+        r0 = int(np.searchsorted(self._row_cell, yr[0]))
+        r1 = int(np.searchsorted(self._row_cell, yr[-1], side="right"))
+        return c0, r0, c1, r1
+
+    def _expand(self, cells: NDArray[Any], c0: int, r0: int, c1: int, r1: int) -> NDArray[Any]:
+        """Per-cell values (the whole grid) as pixels of the range (c0, r0, c1, r1)."""
+        cr0, cr1 = self._row_cell[r0], self._row_cell[r1 - 1] + 1
+        cc0, cc1 = self._col_cell[c0], self._col_cell[c1 - 1] + 1
+        rows = np.bincount(self._row_cell[r0:r1] - cr0, minlength=cr1 - cr0)
+        cols = np.bincount(self._col_cell[c0:c1] - cc0, minlength=cc1 - cc0)
+        return np.repeat(np.repeat(cells[cr0:cr1, cc0:cc1], rows, axis=0), cols, axis=1)
+
+    # ------------------------------------------------------------------ queries
+    def _cell(self, u: float, v: float) -> tuple[int, int]:
+        assert self.shape is not None
+        rows, cols = self.shape
+        iu = min(max(int(round(u)), 0), cols - 1)
+        iv = min(max(int(round(v)), 0), rows - 1)
+        return int(self._row_cell[iv]), int(self._col_cell[iu])
+
+    def age_at(self, u: float, v: float) -> float:
+        """Frames the model has seen the pixel (u, v) for."""
+        assert self.age is not None
+        return float(self.age[self._cell(u, v)])
+
+    def filtered_sigma(self, u: float, v: float) -> float:
+        """Deviation (DN) of the filtered residual at pixel (u, v) (its cell's own)."""
+        assert self.var is not None
+        return math.sqrt(max(float(self.var[self._cell(u, v)]), self._floor_var()))
+
+    def spread_sigma(self, u: float, v: float) -> float:
+        """Filtered-residual deviation (DN) at (u, v) spread over the neighbouring cells:
+        what the significance is measured against."""
+        return math.sqrt(float(self._spread[self._cell(u, v)]))
+
+    def pixel_sigma(self, u: float, v: float) -> float:
+        """Per-pixel deviation (DN) of the residual at (u, v), assuming white noise."""
+        return self.filtered_sigma(u, v) / math.sqrt(FILTER_VARIANCE_GAIN)

@@ -1,0 +1,788 @@
+"""Detection of small aerial targets on sky: blobs a few pixels across, dark or bright.
+
+Two detectors share one measurement:
+
+- :func:`detect_blobs`, spatial, for a single frame (the first frames of a stream, before
+  a background exists; a tracker re-finding a tiny target near its prediction): the
+  frame through the 3x3 binomial matched filter, minus the local sky, thresholded in
+  units of the local deviation; the local sky is the quietest of four boxes round the
+  pixel (:func:`~ols_app.engine.vision.background.spatial_maps`).
+- :class:`SkyDetector`, temporal, for a stream: the residual against a per-pixel running
+  mean (:class:`~ols_app.engine.vision.background.SkyBackground`, compensated for the
+  pan-tilt unit's rotation), through the same filter, thresholded in units of its local
+  deviation. A candidate must be a compact blob off the image's edge, and a blob in the
+  frame itself (not a hole the mean remembers: a ghost, or the mean lagging behind a
+  drifting cloud). It is confirmed when seen in M of N consecutive frames within a small
+  gate (position + velocity: noise, single-frame spikes and flicker are not), and only
+  once it has moved steadily against the background, or sits still and is strong; not
+  while it moves with most other candidates (the clouds, with the wind).
+
+Measurement of a candidate (the component of pixels above threshold): the sub-pixel
+centroid is a Gaussian-windowed centroid of the residual, iterated (unbiased for a
+symmetric blob); its 1-sigma error ``sigma_px`` (per axis, RMS of the two) is the
+linearised propagation of the per-pixel noise through that estimator. ``size_px`` is the
+equivalent diameter of the half-maximum area of the filtered residual, ``score`` the peak
+filtered significance (sigma), ``contrast`` the mean residual over its half-maximum
+pixels (DN, negative for a dark target), ``box`` the component's pixels (corner
+convention).
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field, fields
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from ols_app.engine.vision.background import FILTER_VARIANCE_GAIN, SPATIAL_REACH, SkyBackground, spatial_maps
+from ols_app.engine.vision.egomotion import check_homography, is_identity, warp_points
+from ols_app.engine.vision.errors import VisionError
+from ols_app.engine.vision.image import Box, as_gray, box_pixels, check_mask, default_noise_floor, pixel_box
+
+F32 = NDArray[np.float32]
+
+_GROUP_SHIFT = 4  # candidate pixels are grouped in 16 x 16 cells before labelling
+_MAX_CANDIDATE_PIXELS = 60000  # more above threshold than this: the model does not fit the frame
+_WARMUP_STRIDE = 1  # the spatial detector runs on every n-th warm-up frame
+
+
+@dataclass(frozen=True)
+class Detection:
+    """One detected blob (pixels in OpenCV's convention, DN of the input image)."""
+
+    u: float  # sub-pixel centroid
+    v: float
+    size_px: float  # equivalent diameter, px
+    area_px: int  # pixels above threshold
+    score: float  # peak significance in units of local deviation (sigma)
+    sigma_px: float  # 1-sigma centroid uncertainty per axis, px
+    box: Box  # (x, y, w, h), corner convention
+    contrast: float  # signed mean difference to background, DN (dark target < 0)
+    hits: int = 1  # frames it was confirmed over
+
+
+# ---------------------------------------------------------------------- configuration
+@dataclass
+class DetectorConfig:
+    """Settings of :class:`SkyDetector` (frames, pixels, sigma); the defaults were tuned
+    on the detection bench's simulated 1280 x 960 sky at 30 frames/s (bench/detection.py
+    prints how close they come to its targets).
+
+    - ``window_frames`` / ``moving_window_frames``: background window, still / panning.
+    - ``k_sigma``: candidate threshold, filtered significance; ``spatial_k_sigma`` that of
+      the spatial detector used for the first ``min_age_frames`` frames.
+    - ``clip_sigma``: winsorisation of the deviation estimate.
+    - ``cell_px``: side of the cells the deviation is kept in; ``spread_cells``: how many
+      cells round a candidate its deviation is taken over (max).
+    - ``min_area_px``, ``max_size_px``, ``max_elongation``: shape of a candidate blob.
+    - ``confirm_m`` of ``confirm_n`` frames within ``gate_px`` of the prediction (the first
+      association may also move up to ``max_speed_px``); a confirmed candidate is dropped
+      after ``max_coast_frames`` frames without a detection. A candidate that has not
+      moved against the background (a straight-line fit to its positions: at least
+      ``move_rate_px`` per frame, significantly, and ``move_px`` in all) is only confirmed
+      once it scores ``static_k_sigma``, over twice ``confirm_m`` hits, sitting still (under
+      half ``move_rate_px``) where the background is at least ``window_frames`` old (then
+      the background under it is redrawn and held one window): cloud features the mean
+      lags behind sit still, targets rarely do. When ``wind_tracks`` or more candidates have a velocity and most
+      of them move alike, their median is the clouds' drift; a candidate moving with it is
+      not confirmed.
+    - ``min_sigma_dn``: floor of the per-pixel deviation (None: 1 DN for uint8, 16 for
+      uint16), for compressed video that looks noiseless.
+    - ``hold_factor``: rate at which the background learns under a confirmed target
+      (fraction of the normal rate), so that a hovering target is not absorbed;
+      ``hold_release``: a held target whose contrast grows beyond this factor of its
+      contrast when confirmed is let go (a drifting cloud feature the held mean lags).
+    - ``mask_margin_px``: pixels of the caller's sky mask edge that are not searched;
+      ``border_px``: nor is this band along the image's edges (clouds drift in there).
+    - ``max_candidates``: strongest candidates kept per frame.
+    - ``frame_fraction``: a candidate's contrast against a ring round it in the frame
+      itself must be at least this part of its residual against the background (0: no
+      check); ghosts of where something was and the mean lagging behind a drifting cloud
+      edge fail it.
+    """
+
+    window_frames: int = 30
+    moving_window_frames: int = 10
+    k_sigma: float = 4.5
+    spatial_k_sigma: float = 4.5
+    clip_sigma: float = 3.0
+    cell_px: int = 4
+    spread_cells: int = 1
+    min_age_frames: int = 12
+    min_area_px: int = 1
+    max_size_px: float = 16.0
+    max_elongation: float = 4.0
+    confirm_m: int = 3
+    confirm_n: int = 4
+    gate_px: float = 2.5
+    max_speed_px: float = 4.0
+    max_coast_frames: int = 6
+    min_sigma_dn: float | None = None
+    hold_factor: float = 0.1
+    mask_margin_px: int = 2
+    max_candidates: int = 200
+    frame_fraction: float = 0.5
+    hold_release: float = 1.5
+    static_k_sigma: float = 10.0
+    move_px: float = 3.0
+    move_rate_px: float = 0.2
+    border_px: int = 16
+    wind_tracks: int = 4
+
+    def __post_init__(self) -> None:
+        ints = {"window_frames": 1, "moving_window_frames": 1, "cell_px": 1, "spread_cells": 0,
+                "min_age_frames": 1, "min_area_px": 1, "confirm_m": 1, "confirm_n": 1,
+                "max_coast_frames": 0, "mask_margin_px": 0, "max_candidates": 1, "border_px": 0,
+                "wind_tracks": 1}
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "min_sigma_dn" and value is None:
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+                raise VisionError(f"DetectorConfig.{f.name} must be a number, got {value!r}")
+            if not math.isfinite(float(value)):
+                raise VisionError(f"DetectorConfig.{f.name} must be finite, got {value!r}")
+            if f.name in ints:
+                if float(value) != int(value) or int(value) < ints[f.name]:
+                    raise VisionError(f"DetectorConfig.{f.name} must be an integer >= {ints[f.name]}, got {value!r}")
+                setattr(self, f.name, int(value))
+            elif float(value) <= 0.0 and f.name not in ("hold_factor", "frame_fraction"):
+                raise VisionError(f"DetectorConfig.{f.name} must be > 0, got {value!r}")
+        if not 0.0 <= self.hold_factor <= 1.0:
+            raise VisionError(f"DetectorConfig.hold_factor must be within [0, 1], got {self.hold_factor!r}")
+        if self.confirm_m > self.confirm_n:
+            raise VisionError(f"DetectorConfig.confirm_m ({self.confirm_m}) must not exceed confirm_n ({self.confirm_n})")
+        if self.max_elongation < 1.0:
+            raise VisionError(f"DetectorConfig.max_elongation must be >= 1, got {self.max_elongation!r}")
+
+
+# ---------------------------------------------------------------------- components
+@dataclass
+class _Component:
+    peak_u: int
+    peak_v: int
+    peak_z: float  # signed filtered significance at the peak
+    area: int
+    c0: int
+    r0: int
+    cols: int
+    rows: int
+    elongation: float
+
+
+def _components(mask: NDArray[np.uint8], z2: F32, rf: F32, max_count: int) -> list[_Component]:
+    """Connected blobs (8-connected) of a sparse uint8 mask, strongest first, at most
+    max_count.
+
+    Labelling the whole frame costs milliseconds; the few candidate pixels are grouped in
+    16 x 16 cells first and only the groups' bounding boxes are labelled, isolated groups
+    before crowded ones."""
+    pts = cv2.findNonZero(mask)
+    if pts is None:
+        return []
+    pts = pts.reshape(-1, 2)
+    if len(pts) > _MAX_CANDIDATE_PIXELS:
+        # the frame does not fit the model (a jump in exposure, a scene cut): keep the
+        # strongest pixels only
+        vals = z2[pts[:, 1], pts[:, 0]]
+        keep = np.argpartition(-vals, _MAX_CANDIDATE_PIXELS)[:_MAX_CANDIDATE_PIXELS]
+        pts = pts[keep]
+        mask = np.zeros_like(mask)
+        mask[pts[:, 1], pts[:, 0]] = 255
+    rows, cols = mask.shape
+    gh, gw = ((rows - 1) >> _GROUP_SHIFT) + 1, ((cols - 1) >> _GROUP_SHIFT) + 1
+    grid = np.zeros((gh, gw), np.uint8)
+    grid[pts[:, 1] >> _GROUP_SHIFT, pts[:, 0] >> _GROUP_SHIFT] = 1
+    n, glab, stats, _ = cv2.connectedComponentsWithStats(grid, connectivity=8)
+    # isolated groups (a few cells) first, each kind in order of its strongest pixel; once
+    # max_count components are found the rest are not labelled (a textured cloud may hold
+    # hundreds, and a target is rarely one of a crowd)
+    gmax = np.zeros(n, np.float32)
+    np.maximum.at(gmax, glab[pts[:, 1] >> _GROUP_SHIFT, pts[:, 0] >> _GROUP_SHIFT], z2[pts[:, 1], pts[:, 0]])
+    crowded = stats[1:, cv2.CC_STAT_AREA] > 4
+    order = np.lexsort((-gmax[1:], crowded)) + 1
+    out: list[_Component] = []
+    side = 1 << _GROUP_SHIFT
+    for g in order:
+        if len(out) >= max_count:
+            break
+        gx, gy, gww, ghh = stats[g, :4]
+        x0, y0 = int(gx) * side, int(gy) * side
+        x1, y1 = min(cols, int(gx + gww) * side), min(rows, int(gy + ghh) * side)
+        sub = mask[y0:y1, x0:x1]
+        m, labels, st, _ = cv2.connectedComponentsWithStats(sub, connectivity=8)
+        zsub = z2[y0:y1, x0:x1]
+        for i in range(1, m):
+            cx, cy, cw, chh, area = (int(a) for a in st[i])
+            lab = labels[cy:cy + chh, cx:cx + cw] == i
+            zz = np.where(lab, zsub[cy:cy + chh, cx:cx + cw], -1.0)
+            k = int(np.argmax(zz))
+            pv, pu = divmod(k, cw)
+            pu, pv = pu + cx + x0, pv + cy + y0
+            sign = 1.0 if rf[pv, pu] >= 0.0 else -1.0
+            elong = 1.0
+            if area >= 5:
+                yy, xx = np.nonzero(lab)
+                xx = xx - xx.mean()
+                yy = yy - yy.mean()
+                sxx, syy, sxy = float(xx @ xx) / area, float(yy @ yy) / area, float(xx @ yy) / area
+                # eigenvalues of the pixels' 2x2 covariance (a pixel adds 1/12 per axis)
+                tr, det = sxx + syy, sxx * syy - sxy * sxy
+                disc = math.sqrt(max(tr * tr / 4.0 - det, 0.0))
+                lo, hi = tr / 2.0 - disc + 1.0 / 12.0, tr / 2.0 + disc + 1.0 / 12.0
+                elong = math.sqrt(hi / lo)
+            out.append(_Component(pu, pv, sign * math.sqrt(float(zz.flat[k])), area,
+                                  cx + x0, cy + y0, cw, chh, elong))
+    out.sort(key=lambda c: -abs(c.peak_z))
+    return out[:max_count]
+
+
+def _measure(comp: _Component, r: F32, rf: F32, sigma_pixel: float, score: float) -> Detection | None:
+    """Centroid, its sigma, size and contrast of one component from the residual r (raw)
+    and rf (filtered), per-pixel noise sigma_pixel (DN)."""
+    rows, cols = r.shape
+    sign = 1.0 if comp.peak_z >= 0.0 else -1.0
+    half = int(min(15, max(3, math.ceil(max(comp.cols, comp.rows) / 2.0) + 2)))
+    pu, pv = comp.peak_u, comp.peak_v
+    x0, x1 = max(0, pu - half), min(cols, pu + half + 1)
+    y0, y1 = max(0, pv - half), min(rows, pv + half + 1)
+    win = sign * r[y0:y1, x0:x1].astype(np.float64)
+    fwin = sign * rf[y0:y1, x0:x1]
+    xs = np.arange(x0, x1, dtype=np.float64)[None, :]
+    ys = np.arange(y0, y1, dtype=np.float64)[:, None]
+    # size: the half-maximum area of the filtered residual
+    fpeak = float(sign * rf[pv, pu])
+    n_half = int(np.count_nonzero(fwin >= 0.5 * fpeak))
+    size = 2.0 * math.sqrt(max(n_half, 1) / math.pi)
+    sw = max(0.8, size / 2.355)
+    # Gaussian-windowed centroid, iterated from the peak pixel; the window is separable,
+    # so each step is two 1-D weights and two small matrix-vector products
+    xv = xs[0]
+    yv = ys[:, 0]
+    inv2 = 1.0 / (2.0 * sw * sw)
+    cu, cv_ = float(pu), float(pv)
+    ok = False
+    for _ in range(10):
+        gx = np.exp(-((xv - cu) ** 2) * inv2)
+        gy = np.exp(-((yv - cv_) ** 2) * inv2)
+        col = gy @ win  # sum over rows, per column
+        row = win @ gx  # sum over columns, per row
+        s = float(col @ gx)
+        if s <= 0.0:
+            break
+        nu, nv = float((col * gx) @ xv) / s, float((row * gy) @ yv) / s
+        if abs(nu - pu) > half - 1 or abs(nv - pv) > half - 1:
+            break
+        ok = True
+        done = abs(nu - cu) < 2e-3 and abs(nv - cv_) < 2e-3
+        cu, cv_ = nu, nv
+        if done:
+            break
+    if not ok:
+        cu, cv_ = float(pu), float(pv)
+        sigma = max(comp.cols, comp.rows) / math.sqrt(12.0)
+    else:
+        # linearised error of the windowed centroid (it solves sum w (x - c) I = 0):
+        # var = s_pix^2 sum w^2 (x - c)^2 / (sum I w (1 - (x - c)^2 / sw^2))^2, per axis
+        gx = np.exp(-((xv - cu) ** 2) * inv2)
+        gy = np.exp(-((yv - cv_) ** 2) * inv2)
+        dx, dy = xv - cu, yv - cv_
+        col = gy @ win
+        row = win @ gx
+        den_u = float(col @ (gx * (1.0 - dx * dx / (sw * sw))))
+        den_v = float(row @ (gy * (1.0 - dy * dy / (sw * sw))))
+        sx2, sy2 = float(gx @ gx), float(gy @ gy)
+        num_u = float((gx * gx) @ (dx * dx)) * sy2 * sigma_pixel**2
+        num_v = float((gy * gy) @ (dy * dy)) * sx2 * sigma_pixel**2
+        if den_u <= 0.0 or den_v <= 0.0:
+            sigma = max(comp.cols, comp.rows) / math.sqrt(12.0)
+        else:
+            sigma = math.sqrt(0.5 * (num_u / den_u**2 + num_v / den_v**2))
+    # mean residual over the component's pixels above threshold
+    box = pixel_box(comp.c0, comp.r0, comp.cols, comp.rows)
+    sub = r[comp.r0:comp.r0 + comp.rows, comp.c0:comp.c0 + comp.cols]
+    fsub = sign * rf[comp.r0:comp.r0 + comp.rows, comp.c0:comp.c0 + comp.cols]
+    sel = fsub >= 0.5 * fpeak
+    contrast = float(sub[sel].mean()) if np.any(sel) else float(r[pv, pu])
+    return Detection(u=cu, v=cv_, size_px=size, area_px=comp.area, score=score,
+                     sigma_px=max(sigma, 0.02), box=box, contrast=contrast)
+
+
+def _local_contrast(img: NDArray[Any], u: int, v: int, r_in: int) -> float:
+    """3x3-binomial value at (u, v) minus the sky round it: the median of the means of the
+    four sides of the square ring r_in..r_in+2 px out (an edge, the horizon, on one side
+    does not count), the parts inside the image."""
+    rows, cols = img.shape
+    r_out = r_in + 2
+    sides = []
+    for y0, y1, x0, x1 in ((v - r_out, v - r_in + 1, u - r_out, u + r_out + 1),  # above
+                           (v + r_in, v + r_out + 1, u - r_out, u + r_out + 1),  # below
+                           (v - r_in + 1, v + r_in, u - r_out, u - r_in + 1),  # left
+                           (v - r_in + 1, v + r_in, u + r_in, u + r_out + 1)):  # right
+        y0, y1, x0, x1 = max(y0, 0), min(y1, rows), max(x0, 0), min(x1, cols)
+        if y1 > y0 and x1 > x0:
+            sides.append(float(img[y0:y1, x0:x1].mean()))
+    ring = float(np.median(sides)) if sides else 0.0
+    c0, c1 = max(u - 1, 0), min(u + 2, cols)
+    d0, d1 = max(v - 1, 0), min(v + 2, rows)
+    k = _BINOMIAL_2D[d0 - v + 1:d1 - v + 1, c0 - u + 1:c1 - u + 1]
+    centre = float((img[d0:d1, c0:c1] * k).sum() / k.sum())
+    return centre - ring
+
+
+_BINOMIAL_2D = np.outer([0.25, 0.5, 0.25], [0.25, 0.5, 0.25])
+
+
+def _in_frame(comp: _Component, image: NDArray[Any], mean: F32, rf: F32, fraction: float) -> bool:
+    """True when the blob is in the frame rather than a hole in the background model.
+
+    A target shows against the sky round it in the frame itself; a ghost (the mean still
+    remembering where something was) or the mean lagging behind a drifting cloud edge
+    does not: there, the frame's contrast against a ring round the candidate is a small
+    part of the residual's."""
+    if fraction <= 0.0:
+        return True
+    u, v = comp.peak_u, comp.peak_v
+    r_in = max(comp.cols, comp.rows) // 2 + 2
+    c = _local_contrast(image, u, v, r_in)
+    resid = float(rf[v, u])
+    return c * math.copysign(1.0, resid) >= fraction * abs(resid)
+
+
+def _shape_ok(comp: _Component, min_area: int, max_size: float, max_elong: float,
+              shape: tuple[int, int] | None = None, border: int = 0) -> bool:
+    if comp.area < min_area:
+        return False
+    if shape is not None and (comp.c0 <= border or comp.r0 <= border
+                              or comp.c0 + comp.cols >= shape[1] - border
+                              or comp.r0 + comp.rows >= shape[0] - border):
+        # cut by the image's edge or close to it (a cloud drifting in grows from there)
+        return False
+    if 2.0 * math.sqrt(comp.area / math.pi) > max_size * 1.5:  # threshold area of a big blob
+        return False
+    if max(comp.cols, comp.rows) > 2.0 * max_size:
+        return False
+    return comp.elongation <= max_elong
+
+
+# ---------------------------------------------------------------------- spatial detector
+_SPATIAL_MARGIN = SPATIAL_REACH + 2
+
+
+def detect_blobs(
+    image: Any,
+    k_sigma: float = 5.0,
+    region: Box | None = None,
+    min_area_px: int = 1,
+    max_size_px: float = 16.0,
+    max_elongation: float = 4.0,
+    polarity: int = 0,
+    max_count: int = 50,
+    min_sigma_dn: float | None = None,
+    mask: NDArray[np.bool_] | None = None,
+) -> list[Detection]:
+    """Blobs of one frame, strongest first (single-frame spatial detector).
+
+    ``k_sigma`` threshold in units of the local deviation of the filtered residual;
+    ``region`` (x, y, w, h), corner convention, limits the search (the maps are computed on
+    it plus a margin, so a small region is cheap); ``polarity`` -1 dark only, +1 bright
+    only, 0 both; ``mask`` bool, True where targets may be. Sizes in px.
+    """
+    gray = as_gray(image)
+    rows, cols = gray.shape
+    if polarity not in (-1, 0, 1):
+        raise VisionError(f"polarity must be -1 (dark), 0 (both) or +1 (bright), got {polarity!r}")
+    for name, value in (("k_sigma", k_sigma), ("max_size_px", max_size_px), ("max_elongation", max_elongation)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+            raise VisionError(f"{name} must be a positive number, got {value!r}")
+    if mask is not None:
+        check_mask(mask, (rows, cols))
+    if region is None:
+        c0, r0, c1, r1 = 0, 0, cols, rows
+    else:
+        try:
+            rx, ry, rw, rh = (float(a) for a in region)
+        except (TypeError, ValueError) as exc:
+            raise VisionError(f"region must be (x, y, w, h), got {region!r}") from exc
+        if not all(math.isfinite(a) for a in (rx, ry, rw, rh)) or rw <= 0 or rh <= 0:
+            raise VisionError(f"region must be finite with w, h > 0, got {region!r}")
+        px = box_pixels((rx, ry, rw, rh), (rows, cols))
+        if px is None:
+            raise VisionError(f"region {region!r} lies outside the {cols}x{rows} image")
+        c0, r0, c1, r1 = px
+    margin = _SPATIAL_MARGIN
+    a0, b0 = max(0, c0 - margin), max(0, r0 - margin)
+    a1, b1 = min(cols, c1 + margin), min(rows, r1 + margin)
+    f = gray[b0:b1, a0:a1].astype(np.float32)
+    floor = default_noise_floor(gray.dtype) if min_sigma_dn is None else float(min_sigma_dn)
+    floor_var = floor * floor * FILTER_VARIANCE_GAIN
+    r, rf, z2, var = spatial_maps(f, floor_var)
+    cand = cv2.compare(z2, float(k_sigma) ** 2, cv2.CMP_GT)
+    # only the region itself is searched
+    inner = np.zeros_like(cand)
+    inner[r0 - b0:r1 - b0, c0 - a0:c1 - a0] = 255
+    cand &= inner
+    if polarity != 0:
+        cand[(rf * polarity) <= 0] = 0
+    if mask is not None:
+        cand[~mask[b0:b1, a0:a1]] = 0
+    out = []
+    for comp in _components(cand, z2, rf, max_count * 4):
+        if not _shape_ok(comp, min_area_px, max_size_px, max_elongation):
+            continue
+        sig = math.sqrt(max(float(var[comp.peak_v, comp.peak_u]), floor_var) / FILTER_VARIANCE_GAIN)
+        det = _measure(comp, r, rf, sig, abs(comp.peak_z))
+        if det is None or det.size_px > max_size_px:
+            continue
+        out.append(_shifted(det, a0, b0))
+        if len(out) >= max_count:
+            break
+    return out
+
+
+def _shifted(d: Detection, du: float, dv: float, hits: int | None = None) -> Detection:
+    x, y, w, h = d.box
+    return Detection(u=d.u + du, v=d.v + dv, size_px=d.size_px, area_px=d.area_px, score=d.score,
+                     sigma_px=d.sigma_px, box=(x + du, y + dv, w, h), contrast=d.contrast,
+                     hits=d.hits if hits is None else hits)
+
+
+# ---------------------------------------------------------------------- temporal confirmation
+@dataclass
+class _Track:
+    u: float
+    v: float
+    vu: float = 0.0
+    vv: float = 0.0
+    hits: int = 1
+    temporal: bool = False  # seen by the background model at least once
+    history: deque = field(default_factory=deque)  # 1 hit / 0 miss, newest last
+    misses: int = 0  # consecutive
+    confirmed: bool = False
+    det: Detection | None = None
+    extent: tuple[float, float] = (3.0, 3.0)  # box size of its last detection, px
+    contrast0: float = 0.0  # |contrast| when confirmed
+    holding: bool = True
+    inpaint: bool = False  # redraw the background under it (once, when confirmed still)
+    hold_left: int = -1  # frames its background is still held (-1: as long as it is seen)
+    u0: float = 0.0  # where it was first seen (moved with the view), px
+    v0: float = 0.0
+    age: int = 1  # frames since first seen
+    best: float = 0.0  # highest score so far
+    path: deque = field(default_factory=lambda: deque(maxlen=16))  # (frame, u, v) of its hits
+    cloudlike: bool = False  # moves with the other candidates (the wind)
+
+    def fit(self) -> tuple[NDArray[np.float64], float, float] | None:
+        """Straight-line fit to its last positions (ego-motion compensated): velocity
+        (px/frame), the velocity's 1-sigma (px/frame) and the span (frames); None with
+        fewer than six."""
+        if len(self.path) < 6:
+            return None
+        p = np.array(self.path)
+        t = p[:, 0] - p[:, 0].mean()
+        stt = float(t @ t)
+        if stt <= 0.0:
+            return None
+        vel = (t @ (p[:, 1:] - p[:, 1:].mean(axis=0))) / stt
+        fit = p[:, 1:].mean(axis=0) + np.outer(t, vel)
+        scatter = max(float(np.sqrt(np.mean((p[:, 1:] - fit) ** 2) * len(p) / max(len(p) - 2, 1))), 0.1)
+        return vel, scatter / math.sqrt(stt), float(p[-1, 0] - p[0, 0])
+
+    def still(self, max_rate: float) -> bool:
+        """True when its fitted speed is below max_rate px/frame (or not significant)."""
+        got = self.fit()
+        if got is None:
+            return False
+        vel, sv, _ = got
+        speed = float(np.hypot(*vel))
+        return speed < max_rate or speed < 3.0 * sv
+
+    def moving(self, min_px: float, min_rate: float) -> bool:
+        """True when it has moved against the background, far enough, fast enough and
+        steadily: a straight-line fit to its last positions gives a speed of at least
+        min_rate px/frame, three times its own uncertainty, carrying it min_px over the
+        fit's span (the centroid of a cloud feature wanders, a target travels)."""
+        got = self.fit()
+        if got is None:
+            return False
+        vel, sv, span = got
+        speed = float(np.hypot(*vel))
+        return speed >= min_rate and speed >= 3.0 * sv and speed * span >= min_px
+
+
+class SkyDetector:
+    """Small-target detector for a stream of frames from one camera (see module docstring).
+
+    ``update(image, homography=None, mask=None)`` per frame returns the CONFIRMED detections;
+    ``homography`` maps the previous frame's pixels to this one's (the PTU turned), ``mask``
+    (bool, True where targets may be: the sky) limits where detections are reported.
+    """
+
+    def __init__(self, config: DetectorConfig | None = None):
+        if config is None:
+            config = DetectorConfig()
+        if not isinstance(config, DetectorConfig):
+            raise VisionError(f"config must be a DetectorConfig, got {type(config).__name__}")
+        self.config = config
+        self.background = SkyBackground(
+            window_frames=config.window_frames, moving_window_frames=config.moving_window_frames,
+            cell_px=config.cell_px, clip_sigma=config.clip_sigma, min_sigma_dn=config.min_sigma_dn,
+            spread_cells=config.spread_cells, min_age_frames=config.min_age_frames,
+            hold_factor=config.hold_factor)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the stream (background, candidates, confirmations)."""
+        self.background.reset()
+        self._tracks: list[_Track] = []
+        self._candidates: list[Detection] = []
+        self.frames = 0
+
+    @property
+    def candidates(self) -> list[Detection]:
+        """All candidates of the last frame, unconfirmed included (hits = frames seen)."""
+        return list(self._candidates)
+
+    def update(self, image: Any, homography: Any = None, mask: Any = None) -> list[Detection]:
+        """Process one frame; returns the confirmed detections in it, strongest first."""
+        gray = as_gray(image)
+        cfg = self.config
+        h = None if homography is None else check_homography(homography)
+        if mask is not None:
+            check_mask(mask, gray.shape)
+        bg = self.background
+        bg.begin(gray, h)
+        if self.frames > 0 and h is not None and not is_identity(h, gray.shape):
+            self._warp_tracks(h)
+        if bg.ready:
+            bg.set_mask(mask)
+            r, rf, z2 = bg.significance(gray)
+            dets = self._temporal(gray, r, rf, z2, mask)
+        elif bg.frames % _WARMUP_STRIDE == 0 or bg.frames == cfg.min_age_frames - 1:
+            # warm-up: the spatial detector seeds candidates (on every few frames: it is
+            # slow over clouds); nothing is confirmed before the background model exists
+            dets = detect_blobs(gray, k_sigma=cfg.spatial_k_sigma, min_area_px=cfg.min_area_px,
+                                max_size_px=cfg.max_size_px, max_elongation=cfg.max_elongation,
+                                max_count=min(cfg.max_candidates, 100), min_sigma_dn=cfg.min_sigma_dn)
+        else:
+            dets = None
+        if dets is None:
+            confirmed = []
+        else:
+            if mask is not None:
+                dets = self._in_mask(dets, mask)
+            confirmed = self._associate(dets, temporal=bg.ready)
+        # Under confirmed targets (seen or coasting) the background's mean learns slowly
+        # and their pixels do not count in its deviation. Candidates not yet confirmed do
+        # count: a drifting cloud feature raises its own threshold before it can be
+        # confirmed. A held target whose contrast grows is a background the held mean
+        # lags behind (a cloud feature drifting), not a target: it is let go.
+        # During the warm-up every candidate is left out of the deviation.
+        rows, cols = gray.shape
+        hold, exclude, inpaint = [], [], []
+        for t in self._tracks:
+            if not (t.confirmed or not bg.ready):
+                continue
+            if t.det is not None:
+                x, y, w, hh = t.det.box
+            else:
+                w, hh = t.extent
+                x, y = t.u - w / 2.0, t.v - hh / 2.0
+            px = box_pixels((x - 3, y - 3, w + 6, hh + 6), (rows, cols))
+            if px is None:
+                continue
+            exclude.append(px)
+            if t.hold_left == 0:
+                t.holding = False
+            elif t.hold_left > 0:
+                t.hold_left -= 1
+            if t.confirmed and t.holding:
+                hold.append(px)
+            if t.inpaint:
+                sign = 1.0 if t.det is None or t.det.contrast >= 0.0 else -1.0
+                inpaint.append((*px, sign))
+                t.inpaint = False
+        bg.update(gray, hold, exclude, inpaint)
+        self.frames += 1
+        return confirmed
+
+    # -- candidates
+    def _temporal(self, image: NDArray[Any], r: F32, rf: F32, z2: F32,
+                  mask: NDArray[np.bool_] | None) -> list[Detection]:
+        cfg = self.config
+        bg = self.background
+        assert bg.mean is not None
+        cand = bg.candidates(cfg.k_sigma)
+        if mask is not None:
+            cv2.multiply(cand, mask.view(np.uint8), dst=cand)
+        out = []
+        for comp in _components(cand, z2, rf, cfg.max_candidates * 2):
+            if not _shape_ok(comp, cfg.min_area_px, cfg.max_size_px, cfg.max_elongation, image.shape,
+                             cfg.border_px):
+                continue
+            if not bg.searchable(comp.peak_u, comp.peak_v):
+                continue
+            if not _in_frame(comp, image, bg.mean, rf, cfg.frame_fraction):
+                continue
+            u, v = comp.peak_u, comp.peak_v
+            det = _measure(comp, r, rf, bg.pixel_sigma(u, v), abs(comp.peak_z))
+            if det is None or det.size_px > cfg.max_size_px:
+                continue
+            out.append(det)
+            if len(out) >= cfg.max_candidates:
+                break
+        return out
+
+    def _in_mask(self, dets: list[Detection], mask: NDArray[np.bool_]) -> list[Detection]:
+        m = self.config.mask_margin_px
+        if m > 0:
+            mask_u8 = cv2.erode(mask.view(np.uint8), np.ones((2 * m + 1, 2 * m + 1), np.uint8),
+                                borderType=cv2.BORDER_CONSTANT, borderValue=1)
+        else:
+            mask_u8 = mask.view(np.uint8)
+        rows, cols = mask.shape
+        keep = []
+        for d in dets:
+            iu, iv = int(np.clip(round(d.u), 0, cols - 1)), int(np.clip(round(d.v), 0, rows - 1))
+            if mask_u8[iv, iu]:
+                keep.append(d)
+        return keep
+
+    # -- confirmation
+    def _warp_tracks(self, h: NDArray[np.float64]) -> None:
+        if not self._tracks:
+            return
+        p = np.array([[t.u, t.v] for t in self._tracks])
+        q = np.array([[t.u + t.vu, t.v + t.vv] for t in self._tracks])
+        o = np.array([[t.u0, t.v0] for t in self._tracks])
+        wp, wq, wo = warp_points(h, p), warp_points(h, q), warp_points(h, o)
+        for t, a, b, c in zip(self._tracks, wp, wq, wo):
+            if np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and np.all(np.isfinite(c)):
+                t.u, t.v = float(a[0]), float(a[1])
+                t.vu, t.vv = float(b[0] - a[0]), float(b[1] - a[1])
+                t.u0, t.v0 = float(c[0]), float(c[1])
+            if t.path:
+                pts = warp_points(h, np.array([[x, y] for _, x, y in t.path]))
+                if np.all(np.isfinite(pts)):
+                    t.path = deque(((f, float(x), float(y)) for (f, _, _), (x, y) in zip(t.path, pts)),
+                                   maxlen=t.path.maxlen)
+
+    def _associate(self, dets: list[Detection], temporal: bool) -> list[Detection]:
+        cfg = self.config
+        tracks = self._tracks
+        pairs = []
+        if tracks and dets:
+            pu = np.array([t.u + t.vu for t in tracks])
+            pv = np.array([t.v + t.vv for t in tracks])
+            gate = np.array([cfg.gate_px + (cfg.max_speed_px if t.hits < 2 else 0.0) for t in tracks])
+            du = np.array([d.u for d in dets])[None, :] - pu[:, None]
+            dv = np.array([d.v for d in dets])[None, :] - pv[:, None]
+            dist = np.hypot(du, dv)
+            ti, di = np.nonzero(dist <= gate[:, None])
+            order = np.argsort(dist[ti, di])
+            used_t, used_d = set(), set()
+            for k in order:
+                a, b = int(ti[k]), int(di[k])
+                if a in used_t or b in used_d:
+                    continue
+                used_t.add(a)
+                used_d.add(b)
+                pairs.append((a, b))
+        matched_t = {a for a, _ in pairs}
+        matched_d = {b for _, b in pairs}
+        n = cfg.confirm_n
+        for a, b in pairs:
+            t, d = tracks[a], dets[b]
+            if t.hits < 2:
+                t.vu, t.vv = d.u - t.u, d.v - t.v
+            else:
+                # alpha-beta: velocity follows the innovation halfway
+                t.vu += 0.5 * (d.u - (t.u + t.vu))
+                t.vv += 0.5 * (d.v - (t.v + t.vv))
+            t.u, t.v = d.u, d.v
+            t.hits += 1
+            t.misses = 0
+            t.history.append(1)
+            if temporal and not t.temporal:
+                # motion and score are judged on the background model's detections only
+                # (the spatial detector's centroids differ from them a little)
+                t.u0, t.v0, t.age, t.best = d.u, d.v, 0, 0.0
+                t.path.clear()
+            t.temporal = t.temporal or temporal
+            t.det = d
+            t.extent = (d.box[2], d.box[3])
+            t.best = max(t.best, d.score)
+            t.path.append((self.frames, d.u, d.v))
+        for i, t in enumerate(tracks):
+            if i in matched_t:
+                continue
+            t.u += t.vu
+            t.v += t.vv
+            t.misses += 1
+            t.history.append(0)
+            t.det = None
+        for b, d in enumerate(dets):
+            if b not in matched_d:
+                t = _Track(d.u, d.v, det=d, temporal=temporal, extent=(d.box[2], d.box[3]),
+                           u0=d.u, v0=d.v, age=0, best=d.score)
+                t.path.append((self.frames, d.u, d.v))
+                t.history.append(1)
+                tracks.append(t)
+        # Clouds drift with the wind: when several candidates move alike (the median of
+        # their velocities, not still), those moving with them are clouds, not targets.
+        fits = [(t, t.fit()) for t in tracks]
+        good = [f for _, f in fits if f is not None]
+        wind = None
+        if len(good) >= cfg.wind_tracks:
+            wind = np.median(np.array([f[0] for f in good]), axis=0)
+            speed = float(np.hypot(*wind))
+
+            def near(f: tuple[NDArray[np.float64], float, float]) -> bool:
+                return float(np.hypot(*(f[0] - wind))) < max(0.75 * speed, 3.0 * f[1], 0.1)
+
+            # the wind is a common drift: most of the moving candidates share it (targets
+            # going their own ways do not make one)
+            if speed < cfg.move_rate_px / 2.0 or sum(near(f) for f in good) < 0.6 * len(good):
+                wind = None
+        for t, f in fits:
+            t.cloudlike = bool(wind is not None and f is not None and near(f))
+        keep = []
+        for t in tracks:
+            t.age += 1
+            while len(t.history) > n:
+                t.history.popleft()
+            if t.confirmed and t.cloudlike:
+                t.confirmed = False  # it moves with the clouds
+            if (not t.confirmed and t.temporal and not t.cloudlike and sum(t.history) >= cfg.confirm_m
+                    and (t.moving(cfg.move_px, cfg.move_rate_px)
+                         or (t.best >= cfg.static_k_sigma and t.hits >= 2 * cfg.confirm_m
+                             and t.still(cfg.move_rate_px / 2.0)
+                             and self.background.age_at(t.u, t.v) >= cfg.window_frames))):
+                t.confirmed = True
+                # a target that sits still may be in the background already (there since
+                # the stream began): the background under it is redrawn from round it
+                t.inpaint = not t.moving(cfg.move_px, cfg.move_rate_px)
+                t.contrast0 = 0.0 if t.inpaint or t.det is None else abs(t.det.contrast)
+                # a still target's redrawn background is held for one window only: if it
+                # was a ghost, or the target has gone, the background learns it back
+                t.hold_left = cfg.window_frames if t.inpaint else -1
+            elif t.confirmed and t.det is not None and t.contrast0 == 0.0:
+                t.contrast0 = abs(t.det.contrast)
+            elif t.confirmed and t.holding and t.det is not None and t.contrast0 > 0.0 \
+                    and abs(t.det.contrast) > cfg.hold_release * t.contrast0:
+                t.holding = False
+            if t.confirmed:
+                if t.misses > cfg.max_coast_frames:
+                    continue
+            elif len(t.history) - sum(t.history) > n - cfg.confirm_m:
+                continue  # can no longer reach M of N
+            keep.append(t)
+        self._tracks = keep
+        seen = [t for t in keep if t.det is not None]
+        self._candidates = [_shifted(t.det, 0.0, 0.0, hits=t.hits) for t in seen]
+        out = [c for t, c in zip(seen, self._candidates) if t.confirmed]
+        out.sort(key=lambda d: -d.score)
+        return out
