@@ -338,6 +338,10 @@ def to_mgrs(lat_deg: float, lon_deg: float, precision: int = 5) -> str:
     if not (math.isfinite(lat) and math.isfinite(lon)) or abs(lat) > 90.0:
         raise GeometryError(f"to_mgrs: expected a latitude in [-90, 90] and a finite longitude, got ({lat_deg!r}, {lon_deg!r})")
     lon = (lon + 180.0) % 360.0 - 180.0
+    if -1e-7 < lat < 0.0:
+        # a hair south of the equator the mgrs library writes band M with northing 0, which
+        # its own reader rejects; 1e-7 deg is 1 cm, far below the finest (1 m) reference
+        lat = 0.0
     try:
         text = _MGRS.toMGRS(lat, lon, MGRSPrecision=precision)
     except Exception as exc:  # the mgrs package raises its own MGRSError

@@ -64,7 +64,8 @@ class WorkerOptions:
     # own while scanning; cloud texture confirms now and then at 5-8, a drone in view
     # scores well above; a cued search, which knows where to look, accepts less
     auto_track_score: float = 12.0
-    cue_track_score: float = 6.0
+    cue_track_score: float = 6.0  # near a predicted position (a 2-D constraint)
+    ray_cue_track_score: float = 9.0  # anywhere along another station's bearing (1-D: needs more)
     scan: ScanConfig | None = None
     servo: ServoConfig = field(default_factory=ServoConfig)
 
@@ -392,7 +393,7 @@ class StationWorker:
             o, d = np.asarray(ray["origin"], float), np.asarray(ray["direction"], float)
             d = d / np.linalg.norm(d)
             r = np.geomspace(float(ray.get("range_min", 200.0)), float(ray.get("range_max", 4000.0)), 400)
-            return {"points": o + r[:, None] * d, "min_px": 15.0}
+            return {"points": o + r[:, None] * d, "min_px": 15.0, "ray": True}
         return {"points": None, "min_px": math.inf}
 
     def _gate_distance(self, det: Detection) -> float:
@@ -443,8 +444,10 @@ class StationWorker:
         diag = math.hypot(self.camera.width, self.camera.height)
         best, best_cost = None, math.inf
         gate_px = self._cue["gate"]["min_px"] if self._cue else math.inf
+        min_score = self.options.ray_cue_track_score if self._cue and self._cue["gate"].get("ray") \
+            else self.options.cue_track_score
         for d in self._detections:
-            if d.score < self.options.cue_track_score:
+            if d.score < min_score:
                 continue
             miss = self._gate_distance(d)
             if miss > gate_px:

@@ -26,6 +26,7 @@ from ols_app.ui.station_panel import MODES, StationPanel
 from ols_app.ui.status_bar import StatusBar
 from ols_app.ui.streams_panel import StreamsPanel
 from ols_app.ui.track_table import TrackTable
+from ols_app.ui.wizards import add_wizard_menu
 
 _log = logging.getLogger(__name__)
 
@@ -164,6 +165,7 @@ class MainWindow(QtWidgets.QMainWindow):
         view_menu.addAction("Fit map to stations").triggered.connect(
             lambda: self.last_snapshot and self.map.fit_stations(self.last_snapshot.stations))
         view_menu.addAction("Reset layout").triggered.connect(self.reset_layout)
+        add_wizard_menu(self)
 
         tools = self.addToolBar("Main")
         tools.setObjectName("toolbar_main")

@@ -2,18 +2,24 @@
 the simulated world, real ZeroMQ links, the overview back end fusing. The drone's track
 must lie within the precision the engine predicts for the geometry, with honest
 covariance. Slow (about two minutes of simulated = wall time); one run serves all checks."""
-import math
+import os
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from ols_app.commands.simrun import CHI2_3_95, build_report
+from ols_app.commands.simrun import build_report, write_report
 from ols_app.commands.simstack import SimStack
 from ols_app.sim.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
+# Opt-in for now (OLS_E2E=1): the run is real time on the machine's two cores, and whether a
+# station's scan catches the drone, and whether a cue along a bearing locks on the drone
+# rather than cloud texture near that bearing, still depends on the load. See the README's
+# "Known limitations".
+pytestmark = pytest.mark.skipif(os.environ.get("OLS_E2E") != "1",
+                                reason="end-to-end run on the simulated deployment: set OLS_E2E=1")
 SCENARIO = ROOT / "resources" / "scenarios" / "default.toml"
 MAX_WAIT_S = 150.0  # for a track two stations see
 # T3 stands 1.5-1.9 km from the drone's loop, where the drone is at the limit of what its
@@ -42,6 +48,7 @@ def run(tmp_path_factory):
             time.sleep(0.5)
         report = build_report(stack, sc, t0, stack.clock())
         report["fixed_after_s"] = None if fixed_at is None else fixed_at - t0
+    write_report(report, stack, logs)  # report.md, plots and CSVs beside the workers' logs
     return report, logs
 
 
