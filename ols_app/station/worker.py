@@ -648,7 +648,7 @@ def detector_config_for(fps: float) -> DetectorConfig:
     return dataclasses.replace(
         d, window_frames=max(8, round(d.window_frames / k)), moving_window_frames=max(4, round(d.moving_window_frames / k)),
         min_age_frames=max(4, round(d.min_age_frames / k)), max_speed_px=d.max_speed_px * k,
-        gate_px=d.gate_px * math.sqrt(k))
+        gate_px=d.gate_px * math.sqrt(k), move_rate_px=d.move_rate_px * k)
 
 
 def _angle_between(a: np.ndarray, b: np.ndarray) -> float:
