@@ -74,13 +74,13 @@ def stations_proc(addresses: dict, eyes: dict, t0: float, duration: float, ready
 
 
 def run(fuse_on_arrival: bool) -> dict:
-    from ols_app.commands.simstack import free_base_port
+    from ols_app.link.transport import free_port_block
     from ols_app.config.deployment import load_deployment
     from ols_app.engine import kinematics as kin
     from ols_app.overview.backend import Overview
 
     dep = load_deployment(ROOT / "resources" / "deployments" / "equilateral.toml")
-    addresses = {s.id: f"tcp://127.0.0.1:{free_base_port()}" for s in dep.stations}
+    addresses = {s.id: f"tcp://127.0.0.1:{free_port_block()}" for s in dep.stations}
     dep = dataclasses.replace(dep, stations=[dataclasses.replace(s, address=addresses[s.id]) for s in dep.stations])
     eyes = {s.id: kin.camera_pose(s.geometry, 0.0, 0.0)[:3, 3] for s in dep.stations}
     ov = Overview(dep, fuse_on_arrival=fuse_on_arrival, auto_cue=False).start()

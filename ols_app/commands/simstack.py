@@ -8,7 +8,6 @@ from __future__ import annotations
 import dataclasses
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -16,29 +15,9 @@ from pathlib import Path
 
 from ols_app.config.deployment import Deployment
 from ols_app.errors import OlsError
+from ols_app.link.transport import free_port_block
 from ols_app.sim.clock import SimClock
 from ols_app.sim.scenario import Scenario, load_scenario
-
-
-def free_base_port(span: int = 3, tries: int = 200) -> int:
-    """A port P with P..P+span-1 all free on 127.0.0.1 (each station binds three)."""
-    import random
-
-    for _ in range(tries):
-        base = random.randrange(20000, 60000 - span)
-        socks = []
-        try:
-            for k in range(span):
-                s = socket.socket()
-                s.bind(("127.0.0.1", base + k))
-                socks.append(s)
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise OlsError("no free block of local ports found for the station links")
 
 
 class SimStack:
@@ -52,7 +31,7 @@ class SimStack:
         self.scale, self.fps, self.mode = scale, fps, mode
         dep = self.scenario.deployment
         ids = stations or [s.id for s in dep.stations]
-        self.addresses = {sid: f"tcp://127.0.0.1:{free_base_port()}" for sid in ids}
+        self.addresses = {sid: f"tcp://127.0.0.1:{free_port_block()}" for sid in ids}
         self.deployment: Deployment = dataclasses.replace(dep, stations=[
             dataclasses.replace(s, address=self.addresses.get(s.id)) for s in dep.stations])
         self.log_dir = log_dir

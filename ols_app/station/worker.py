@@ -228,8 +228,7 @@ class StationWorker:
     def _report(self, result: TrackResult, t: float, pan: float, tilt: float) -> None:
         uv = np.array([result.u, result.v])
         _, d = kin.pixel_to_world_ray(self.geom, self.camera, pan, tilt, uv)
-        az = math.atan2(d[0], d[1]) % (2 * math.pi)
-        el = math.atan2(d[2], math.hypot(d[0], d[1]))
+        az, el = _azel(d)
         sigma = math.hypot(result.sigma_px * self.camera.angle_per_pixel, self._sigma_other)
         box = result.box if result.box is not None else (result.u - 4, result.v - 4, 8.0, 8.0)
         obs = Observation(station=self.id, t=t, seq=0, frame_id=int(self._last_frame_id), exposure_s=0.0,
@@ -593,9 +592,7 @@ class StationWorker:
 
     def status(self) -> Status:
         pan, tilt = self._current_angles()
-        d = kin.camera_pose(self.geom, pan, tilt)[:3, 0]
-        az = math.atan2(d[0], d[1]) % (2 * math.pi)
-        el = math.atan2(d[2], math.hypot(d[0], d[1]))
+        az, el = _azel(kin.camera_pose(self.geom, pan, tilt)[:3, 0])
         gps = None
         if self.devices.gps is not None:
             r = self.devices.gps.latest()
@@ -632,11 +629,11 @@ class StationWorker:
                    "state": self._track.state.value if self._track is not None else None,
                    "mode": self.mode}
         pan, tilt = self._angles
-        d = kin.camera_pose(self.geom, pan, tilt)[:3, 0]
+        az, el = _azel(kin.camera_pose(self.geom, pan, tilt)[:3, 0])
         self.server.publish_preview(Preview(
             station=self.id, t=t, frame_id=int(frame_id), jpeg=jpeg.tobytes(), width=int(small.shape[1]),
             height=int(small.shape[0]), scale=float(scale), overlay=overlay,
-            az=math.atan2(d[0], d[1]) % (2 * math.pi), el=math.atan2(d[2], math.hypot(d[0], d[1])), pan=pan, tilt=tilt))
+            az=az, el=el, pan=pan, tilt=tilt))
 
 
 def detector_config_for(fps: float) -> DetectorConfig:
@@ -649,6 +646,11 @@ def detector_config_for(fps: float) -> DetectorConfig:
         d, window_frames=max(8, round(d.window_frames / k)), moving_window_frames=max(4, round(d.moving_window_frames / k)),
         min_age_frames=max(4, round(d.min_age_frames / k)), max_speed_px=d.max_speed_px * k,
         gate_px=d.gate_px * math.sqrt(k), move_rate_px=d.move_rate_px * k)
+
+
+def _azel(d: np.ndarray) -> tuple[float, float]:
+    """World ENU direction -> (azimuth clockwise from north in [0, 2pi), elevation), rad."""
+    return math.atan2(d[0], d[1]) % (2 * math.pi), math.atan2(d[2], math.hypot(d[0], d[1]))
 
 
 def _angle_between(a: np.ndarray, b: np.ndarray) -> float:
