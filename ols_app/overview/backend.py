@@ -154,9 +154,6 @@ class Overview:
                                     rays=list(self._rays.values()), log=list(self._log),
                                     recording=self._recording_stats(), events=list(self._events))
 
-    def station_link(self, sid: str) -> str:
-        return self._views[sid].link
-
     # ------------------------------------------------------------------ commands
     def command(self, station: str, action: str, timeout: float = 1.0, **args) -> Reply:
         """Send a command and wait for its reply (LinkError on timeout or an unknown station)."""
@@ -378,10 +375,10 @@ class Overview:
         each stationing): constant over a track, so the filter's averaging does not shrink
         it; added to the filter's covariance it keeps the reported error honest."""
         ids = [s for s in stations if s in self._views]
+        if len(ids) < 2:  # a bearing-only update: the geometry of the stations that are up
+            ids = [s for s, v in self._views.items() if v.link == "up"]
         if len(ids) < 2:
-            ids = [s for s, v in self._views.items() if v.link == "up"] if len(ids) < 2 else ids
-            if len(ids) < 2:
-                return self._last_sys
+            return self._last_sys
         opts = self.deployment.options
         sigma = math.hypot(opts.heading_sigma, opts.level_sigma)
         cov = point_covariance(pos, np.array([self._views[s].position_enu for s in ids]), sigma)

@@ -18,13 +18,14 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ols_app.engine.camera_model import CameraModel
+from ols_app.engine.camera_model import CameraModel, body_to_opencv
 from ols_app.engine.vision.errors import VisionError
 
 FloatArray = NDArray[np.float64]
 
-# body (X forward, Y left, Z up) -> OpenCV camera (x right, y down, z forward)
-_BODY_TO_CV = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+# body (X forward, Y left, Z up) -> OpenCV camera (x right, y down, z forward), as a matrix
+# acting on column vectors: the camera model's own axis conversion applied to the basis
+_BODY_TO_CV = body_to_opencv(np.eye(3)).T
 
 
 def _pose_rotation(pose: Any, name: str) -> FloatArray:
