@@ -47,7 +47,7 @@ class SimStack:
         return [sys.executable, "-m", "ols_app.cli", "worker", "--scenario", str(self.scenario_path),
                 "--station", sid, "--address", self.addresses[sid], "--sim-time", repr(self.sim_time0),
                 "--anchor", repr(self.anchor), "--scale", repr(self.scale), "--fps", repr(self.fps),
-                "--mode", self.mode]
+                "--mode", self.mode, "--parent-pid", str(os.getpid())]
 
     def start_worker(self, sid: str) -> subprocess.Popen:
         out = subprocess.DEVNULL

@@ -4,7 +4,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import logging
-import math
+import os
 import signal
 import sys
 import threading
@@ -32,8 +32,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--anchor", type=float, default=None, help="time.monotonic() value the --sim-time refers to")
     p.add_argument("--scale", type=float, default=None, help="render scale (simulation)")
     p.add_argument("--fps", type=float, default=None, help="camera frame rate (simulation)")
+    p.add_argument("--parent-pid", type=int, default=None,
+                   help="stop when this process (the one that started the worker) is gone")
     p.add_argument("--log-level", default="INFO")
     p.set_defaults(func=run_worker)
+
+
+def _watch_parent(pid: int, stop: threading.Event) -> None:
+    """A worker started by a stack (demo, sim run, tests) must not outlive it: if that
+    process dies without stopping us (killed, crashed), we are re-parented and stop."""
+    while not stop.wait(1.0):
+        if os.getppid() != pid:
+            logging.getLogger(__name__).warning("the process that started this worker (%d) is gone: stopping", pid)
+            stop.set()
 
 
 def run_worker(args: argparse.Namespace) -> int:
@@ -47,6 +58,8 @@ def run_worker(args: argparse.Namespace) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
+    if args.parent_pid is not None:
+        threading.Thread(target=_watch_parent, args=(args.parent_pid, stop), daemon=True).start()
     world = None
     if args.scenario is not None:
         from ols_app.sim.clock import SimClock
