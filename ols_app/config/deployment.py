@@ -9,13 +9,21 @@ SI units (rad, m). Validation errors are ConfigError naming the file, the key pa
     [options]     pixel_sigma_px, ptu_resolution_deg, heading_sigma_mrad, level_sigma_mrad,
                   frame_rate_hz
     [[stations]]  id, role = "overview"|"tracking", address, position = {lat, lon, alt},
-                  heading_deg, level = {pitch_deg, roll_deg}
+                  heading_deg, heading_sigma_mrad,
+                  level = {pitch_deg, roll_deg, pitch_sigma_mrad, roll_sigma_mrad}
       [stations.devices]        ptu, camera, gps, inclinometer, zoom   (device URIs)
       [stations.links]          ground_azi_m, azi_ele_m, ele_cam_m, cam_focus_m  ([x, y, z])
-      [stations.camera]         width, height, pixel_size_um, focal_length_mm, cx, cy, fx, fy, dist
-      [stations.rectification]  azimuth_offset_mrad, roll_offset_deg, elevation_offset_deg
+      [stations.camera]         width, height, pixel_size_um, focal_length_mm, cx, cy, fx, fy, dist,
+                                reprojection_rms_px, fx_sigma_px, fy_sigma_px, cx_sigma_px, cy_sigma_px
+      [stations.rectification]  azimuth_offset_mrad, roll_offset_deg, elevation_offset_deg,
+                                azimuth_offset_sigma_mrad, roll_offset_sigma_mrad, elevation_offset_sigma_mrad
       [stations.limits]         pan_deg = [min, max], tilt_deg = [min, max]
     [[landmarks]] name, lat, lon, alt
+
+The ``*_sigma_*`` keys (and ``reprojection_rms_px``) are optional: the 1-sigmas of what the
+deployment wizards measured, written with the values. Angle sigmas are mrad whatever the
+value's own unit (as in [options]); the camera's are pixels at its width x height. A
+station without them falls back to [options] (:meth:`Deployment.pointing_sigma`).
 
 Heights are ellipsoidal (WGS84, HAE) in metres, not above sea level. A station's
 ``lat``/``lon``/``alt`` are the truth for its position; ``geometry.position`` is derived
@@ -29,7 +37,7 @@ import os
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import tomli_w
@@ -45,6 +53,7 @@ from ols_app.errors import ConfigError
 
 __all__ = [
     "Options",
+    "StationSigmas",
     "Station",
     "Landmark",
     "Deployment",
@@ -83,10 +92,49 @@ class Options:
         return self.frame_rate
 
 
+@dataclass(frozen=True)
+class StationSigmas:
+    """1-sigmas of a station's measured values, SI: rad for the geometry's angles (fields
+    named as in :class:`~ols_app.engine.kinematics.UnitGeometry`), px (at the camera's
+    width x height) for the camera's ``fx``, ``fy``, ``cx``, ``cy`` and the calibration's
+    ``reprojection_rms``. None: not measured (not in the file)."""
+
+    heading: float | None = None
+    level_pitch: float | None = None
+    level_roll: float | None = None
+    azimuth_offset: float | None = None
+    roll_offset: float | None = None
+    elevation_offset: float | None = None
+    reprojection_rms: float | None = None
+    fx: float | None = None
+    fy: float | None = None
+    cx: float | None = None
+    cy: float | None = None
+
+    #: The fields that are 1-sigmas of a UnitGeometry field of the same name, and the camera's.
+    GEOMETRY: ClassVar[tuple[str, ...]] = ("heading", "level_pitch", "level_roll", "azimuth_offset",
+                                           "roll_offset", "elevation_offset")
+    CAMERA: ClassVar[tuple[str, ...]] = ("reprojection_rms", "fx", "fy", "cx", "cy")
+
+    def __post_init__(self) -> None:
+        # A NaN or negative sigma would be written into a file that then does not load.
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if value is None:
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) \
+                    or not math.isfinite(float(value)) or float(value) < 0:
+                raise ConfigError(f"the 1-sigma {f.name} must be a finite number >= 0 or None, got {value!r}")
+            object.__setattr__(self, f.name, float(value))
+
+    def replace(self, **changes: Any) -> "StationSigmas":
+        return dataclasses.replace(self, **changes)
+
+
 @dataclass(frozen=True, eq=False)
 class Station:
     """One camera station. lat/lon in degrees and alt in HAE metres (the file's values);
-    geometry and camera in SI units."""
+    geometry and camera in SI units; ``sigmas`` the 1-sigmas the wizards saved."""
 
     id: str
     role: str
@@ -97,6 +145,7 @@ class Station:
     alt: float
     geometry: UnitGeometry
     camera: CameraModel
+    sigmas: StationSigmas = field(default_factory=StationSigmas)
 
     @property
     def is_overview(self) -> bool:
@@ -104,6 +153,18 @@ class Station:
 
     def replace(self, **changes: Any) -> "Station":
         return dataclasses.replace(self, **changes)
+
+    def pointing_sigma(self, defaults: "Options") -> float:
+        """1-sigma (rad) of where the station's stationing makes it point: the hypotenuse of
+        its heading's 1-sigma and one level axis's: the rms of pitch's and roll's (a sight
+        near the horizon at azimuth a moves by pitch cos a + roll sin a, whose variance
+        averaged over a is that mean square). Each is the saved one, else
+        ``defaults.heading_sigma`` / ``defaults.level_sigma``."""
+        s = self.sigmas
+        heading = s.heading if s.heading is not None else defaults.heading_sigma
+        pitch = s.level_pitch if s.level_pitch is not None else defaults.level_sigma
+        roll = s.level_roll if s.level_roll is not None else defaults.level_sigma
+        return math.hypot(heading, math.sqrt(0.5 * (pitch * pitch + roll * roll)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -148,6 +209,13 @@ class Deployment:
     @property
     def tracking(self) -> list[Station]:
         return [st for st in self.stations if not st.is_overview]
+
+    def pointing_sigma(self, station_id: str) -> float:
+        """1-sigma (rad) of a station's pointing from its stationing (heading and level):
+        its saved sigmas where the file has them, else the [options] ones
+        (:meth:`Station.pointing_sigma`). Without saved sigmas this is
+        ``hypot(options.heading_sigma, options.level_sigma)``."""
+        return self.station(station_id).pointing_sigma(self.options)
 
     def with_station(self, station: Station) -> "Deployment":
         """Copy with the station of the same id replaced (e.g. after a stationing wizard)."""
@@ -245,10 +313,14 @@ def _read_station(s: Section) -> dict[str, Any]:
                                              form="a table {lat = , lon = , alt = } (degrees, HAE m)"))
     out["heading"] = math.radians(s.number("heading_deg", 0.0, lo=-360.0, hi=360.0,
                                            unit="degrees clockwise from true north"))
+    sigmas: dict[str, float] = {}
+    out["sigmas"] = sigmas
+    _read_sigmas(s, schema.SIGMAS_STATION, sigmas)
     level = s.table("level", form="a table {pitch_deg = , roll_deg = }")
     lim = schema.LEVEL_LIMIT_DEG
     out["level_pitch"] = math.radians(level.number("pitch_deg", 0.0, lo=-lim, hi=lim, unit="degrees"))
     out["level_roll"] = math.radians(level.number("roll_deg", 0.0, lo=-lim, hi=lim, unit="degrees"))
+    _read_sigmas(level, schema.SIGMAS_LEVEL, sigmas)
     level.finish()
 
     devices_section = s.table("devices")
@@ -276,13 +348,14 @@ def _read_station(s: Section) -> dict[str, Any]:
                     for key in schema.LINKS}
     links.finish()
 
-    out["camera"] = _read_camera(s.table("camera"))
+    out["camera"] = _read_camera(s.table("camera"), sigmas)
 
     rect = s.table("rectification")
     out["azimuth_offset"] = rect.number("azimuth_offset_mrad", 0.0, lo=-1000.0, hi=1000.0, unit="mrad") / 1e3
     out["roll_offset"] = math.radians(rect.number("roll_offset_deg", 0.0, lo=-180.0, hi=180.0, unit="degrees"))
     out["elevation_offset"] = math.radians(rect.number("elevation_offset_deg", 0.0, lo=-90.0, hi=90.0,
                                                        unit="degrees"))
+    _read_sigmas(rect, schema.SIGMAS_RECTIFICATION, sigmas)
     rect.finish()
 
     limits = s.table("limits")
@@ -295,7 +368,21 @@ def _read_station(s: Section) -> dict[str, Any]:
     return out
 
 
-def _read_camera(s: Section) -> CameraModel:
+def _read_sigmas(s: Section, keys: dict[str, str], into: dict[str, float]) -> None:
+    """The optional 1-sigma keys of one table, into ``into`` by StationSigmas field (SI)."""
+    for key, name in keys.items():
+        if key.endswith("_mrad"):
+            value = s.number(key, None, lo=0.0, hi=schema.SIGMA_MAX_MRAD, unit="mrad, a 1-sigma >= 0")
+            if value is not None:
+                into[name] = value / 1e3
+        else:
+            value = s.number(key, None, lo=0.0, hi=schema.SIGMA_MAX_PX, unit="pixels, >= 0")
+            if value is not None:
+                into[name] = value
+
+
+def _read_camera(s: Section, sigmas: dict[str, float]) -> CameraModel:
+    """The camera model of a [stations.camera] table; its calibration's sigmas go into ``sigmas``."""
     d = schema.CAMERA_DEFAULTS
     width = s.integer("width", d["width"], lo=1, hi=100000, unit="pixels")
     height = s.integer("height", d["height"], lo=1, hi=100000, unit="pixels")
@@ -308,6 +395,7 @@ def _read_camera(s: Section) -> CameraModel:
     fy = s.number("fy", None, lo=0.0, hi=1e6, lo_open=True, unit="pixels, overrides focal_length_mm")
     dist = s.numbers("dist", None, length=schema.DIST_LENGTHS, lo=-1e3, hi=1e3,
                      unit="OpenCV k1, k2, p1, p2[, k3, ...]")
+    _read_sigmas(s, schema.SIGMAS_CAMERA, sigmas)
     s.finish()
     try:
         if fx is None and fy is None:
@@ -385,7 +473,7 @@ def _build_station(raw: dict[str, Any], frame: LocalFrame) -> Station:
     except GeometryError as exc:
         raise raw["section"].error(None, f"invalid station geometry: {exc}") from None
     return Station(raw["id"], raw["role"], raw["address"], raw["devices"], lat, lon, alt,
-                   geometry, raw["camera"])
+                   geometry, raw["camera"], StationSigmas(**raw["sigmas"]))
 
 
 # ---------------------------------------------------------------------- saving
@@ -394,6 +482,16 @@ def _rounded(x: float) -> float:
     # degrees(radians(x)) may come back as 2.9999999999999996; 12 significant digits are
     # far below any angle we measure (1e-12 rad) and keep the file readable.
     return float(f"{x:.12g}")
+
+
+def _sigmas_to_dict(sigmas: StationSigmas, keys: dict[str, str]) -> dict[str, float]:
+    """The 1-sigmas of ``keys`` (file key -> field) that are known, in the file's units."""
+    out = {}
+    for key, name in keys.items():
+        value = getattr(sigmas, name)
+        if value is not None:
+            out[key] = _rounded(value * 1e3) if key.endswith("_mrad") else _rounded(value)
+    return out
 
 
 def _camera_to_dict(cam: CameraModel) -> dict[str, Any]:
@@ -437,8 +535,10 @@ def deployment_to_dict(dep: Deployment) -> dict[str, Any]:
             entry["address"] = st.address
         entry["position"] = {"lat": st.lat, "lon": st.lon, "alt": st.alt}
         entry["heading_deg"] = _rounded(math.degrees(g.heading))
+        entry.update(_sigmas_to_dict(st.sigmas, schema.SIGMAS_STATION))
         entry["level"] = {"pitch_deg": _rounded(math.degrees(g.level_pitch)),
-                          "roll_deg": _rounded(math.degrees(g.level_roll))}
+                          "roll_deg": _rounded(math.degrees(g.level_roll)),
+                          **_sigmas_to_dict(st.sigmas, schema.SIGMAS_LEVEL)}
         entry["devices"] = {kind: uri.text for kind, uri in st.devices.items()}
         entry["links"] = {
             "ground_azi_m": [float(v) for v in g.link_ground_azi],
@@ -446,11 +546,12 @@ def deployment_to_dict(dep: Deployment) -> dict[str, Any]:
             "ele_cam_m": [float(v) for v in g.link_ele_cam],
             "cam_focus_m": [float(v) for v in g.link_cam_focus],
         }
-        entry["camera"] = _camera_to_dict(st.camera)
+        entry["camera"] = {**_camera_to_dict(st.camera), **_sigmas_to_dict(st.sigmas, schema.SIGMAS_CAMERA)}
         entry["rectification"] = {
             "azimuth_offset_mrad": _rounded(g.azimuth_offset * 1e3),
             "roll_offset_deg": _rounded(math.degrees(g.roll_offset)),
             "elevation_offset_deg": _rounded(math.degrees(g.elevation_offset)),
+            **_sigmas_to_dict(st.sigmas, schema.SIGMAS_RECTIFICATION),
         }
         entry["limits"] = {
             "pan_deg": [_rounded(math.degrees(a)) for a in g.pan_limits],

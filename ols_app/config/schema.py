@@ -226,6 +226,19 @@ OPTIONS: dict[str, tuple[float, float, float, bool, str]] = {
 }
 
 CAMERA_DEFAULTS = {"width": 1280, "height": 960, "pixel_size_um": 3.75, "focal_length_mm": 7.0}
+
+# Optional 1-sigmas of what the deployment wizards measured, file key -> field of
+# ``StationSigmas``, by the table they sit in (a [[stations]] block, its level, its
+# rectification, its camera). Angles are mrad whatever the value's own unit, like the
+# [options] sigmas; the camera's are pixels of its own width x height.
+SIGMAS_STATION = {"heading_sigma_mrad": "heading"}
+SIGMAS_LEVEL = {"pitch_sigma_mrad": "level_pitch", "roll_sigma_mrad": "level_roll"}
+SIGMAS_RECTIFICATION = {"azimuth_offset_sigma_mrad": "azimuth_offset", "roll_offset_sigma_mrad": "roll_offset",
+                        "elevation_offset_sigma_mrad": "elevation_offset"}
+SIGMAS_CAMERA = {"reprojection_rms_px": "reprojection_rms", "fx_sigma_px": "fx", "fy_sigma_px": "fy",
+                 "cx_sigma_px": "cx", "cy_sigma_px": "cy"}
+SIGMA_MAX_MRAD = 1000.0
+SIGMA_MAX_PX = 10000.0
 DIST_LENGTHS = (4, 5, 8, 12, 14)  # what OpenCV accepts
 
 # PTU-D46 factory ranges (pan +-3090, tilt -907..+604 steps at 185.1428"/step);

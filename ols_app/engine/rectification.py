@@ -32,12 +32,18 @@ the camera about the mount's axis, which is the optical axis only when
 image by ``r cos 40°`` and turns the view sideways by ``r sin 40°``.
 :func:`roll_offset_from_line` solves for the ``roll_offset`` that gives the measured image
 angle through the chain exactly (level, offsets and all).
+
+(d) **Together** (:func:`solve_rectification`): with the 40° mount no measurement sees one
+    offset alone (an ``azimuth_offset`` b turns the view sideways by about ``b cos 40°``
+    and rolls the image by ``b sin 40°``), so the line, the cross and the rulers
+    (:class:`LineObservation`, :class:`CrossObservation`, :class:`RulerObservation`) are
+    solved together through the chain, with 1-sigmas.
 """
 from __future__ import annotations
 
 import math
 import numbers
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Sequence
 
 import cv2
@@ -71,6 +77,12 @@ __all__ = [
     "elevation_offset_from_click",
     "RulerElevation",
     "elevation_offset_from_rulers",
+    "LineObservation",
+    "CrossObservation",
+    "RulerObservation",
+    "RectificationSolution",
+    "cross_point",
+    "solve_rectification",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -547,3 +559,202 @@ def elevation_offset_from_rulers(
     eps = brentq(elevation, lo, hi, xtol=1e-15, rtol=1e-15, maxiter=200)
     sigma = math.sqrt(2.0) * ms * math.cos(e) ** 2 / (d_r - d_f)
     return RulerElevation(float(eps), e, sigma)
+
+
+# ---------------------------------------------------------------------- (d) together
+# The chain applies the offsets in the order azimuth (Z), roll (X), elevation (Y): with the
+# camera 40° up, a ``roll_offset`` r rolls the image by about ``r cos 40°`` and turns the
+# view sideways by ``r sin 40°``, an ``azimuth_offset`` b turns it sideways by about
+# ``b cos 40°`` and rolls the image by ``b sin 40°``. For a trial ``azimuth_offset`` the
+# roll comes from the line (:func:`roll_offset_from_line`), and the azimuth offset is the
+# root that puts the cross on the clicked column; the rulers' elevation offset
+# (:func:`elevation_offset_from_rulers`) is iterated with them.
+
+@dataclass(frozen=True)
+class LineObservation:
+    """A level line at ``distance`` m seen at image ``angle`` (rad, 1-sigma ``sigma`` rad)
+    through ``pixel`` (u, v) px at joint angles ``pan``, ``tilt`` (rad), in images of ``camera``."""
+
+    pan: float
+    tilt: float
+    angle: float
+    sigma: float
+    pixel: tuple[float, float]
+    distance: float
+    camera: CameraModel
+
+
+@dataclass(frozen=True)
+class CrossObservation:
+    """The target cross clicked at pixel (``u``, ``v``) (1-sigma ``pixel_sigma`` px) at
+    joint angles ``pan``, ``tilt`` (rad), in images of ``camera``; the cross is
+    ``distance`` m out on the bracket's alignment axis (see :func:`cross_point`)."""
+
+    pan: float
+    tilt: float
+    u: float
+    v: float
+    pixel_sigma: float
+    distance: float
+    camera: CameraModel
+
+
+@dataclass(frozen=True)
+class RulerObservation:
+    """Crosshair on the aligned marks of two rulers at joint angles ``pan``, ``tilt`` (rad):
+    ``front``/``rear`` (horizontal distance m, mark height m), ``mark_sigma`` m the
+    reading 1-sigma of a mark (see :func:`elevation_offset_from_rulers`)."""
+
+    pan: float
+    tilt: float
+    front: tuple[float, float]
+    rear: tuple[float, float]
+    mark_sigma: float
+    camera: CameraModel
+
+
+@dataclass(frozen=True)
+class RectificationSolution:
+    """Offsets (rad) explaining every measurement given, their 1-sigmas (rad; NaN for an
+    offset no measurement gave) and the iterations of the joint solution."""
+
+    roll_offset: float
+    azimuth_offset: float
+    elevation_offset: float
+    sigma_roll: float
+    sigma_azimuth: float
+    sigma_elevation: float
+    iterations: int
+
+    def apply(self, geom: UnitGeometry) -> UnitGeometry:
+        """The geometry with the three offsets written into it."""
+        return geom.replace(roll_offset=self.roll_offset, azimuth_offset=self.azimuth_offset,
+                            elevation_offset=self.elevation_offset)
+
+
+def cross_point(geom: UnitGeometry, camera: CameraModel, pan: float, tilt: float, distance: float,
+                nominal_elevation: float) -> FloatArray:
+    """World ENU (m) of the target cross: ``distance`` m out along the bracket's alignment
+    axis, i.e. the principal point's ray at joint angles ``pan``, ``tilt`` (rad) with no
+    azimuth or roll offset and the mount's nominal ``elevation_offset`` ``nominal_elevation``
+    (rad). With the crosshair on the principal point and no other offset, the cross's
+    pixel offset is the image angle :func:`pixel_offset_angle`, ``azimuth_offset cos 40°``."""
+    if not isinstance(geom, UnitGeometry) or not isinstance(camera, CameraModel):
+        raise GeometryError("cross_point needs a UnitGeometry and a CameraModel")
+    dist = _finite("distance (m)", distance)
+    if dist <= 0:
+        raise GeometryError(f"the cross's distance must be > 0 m, got {distance!r}")
+    g = geom.replace(azimuth_offset=0.0, roll_offset=0.0,
+                     elevation_offset=_finite("nominal_elevation (rad)", nominal_elevation))
+    o, d = pixel_to_world_ray(g, camera, _finite("pan (rad)", pan), _finite("tilt (rad)", tilt),
+                              np.array([camera.cx, camera.cy]))
+    return o + dist * d
+
+
+def _check_observations(line: Any, cross: Any, rulers: Any) -> None:
+    """Clear errors for malformed observations (the solvers below name only their own inputs)."""
+    for name, ob, cls in (("line", line, LineObservation), ("cross", cross, CrossObservation),
+                          ("rulers", rulers, RulerObservation)):
+        if ob is None:
+            continue
+        if not isinstance(ob, cls):
+            raise GeometryError(f"{name} must be a {cls.__name__} or None, got {type(ob).__name__}")
+        if not isinstance(ob.camera, CameraModel):
+            raise GeometryError(f"{name}.camera must be a CameraModel, got {type(ob.camera).__name__}")
+        _finite(f"{name}.pan (rad)", ob.pan)
+        _finite(f"{name}.tilt (rad)", ob.tilt)
+    if line is not None:
+        _finite("line.angle (rad)", line.angle)
+        if _finite("line.sigma (rad)", line.sigma) < 0:
+            raise GeometryError(f"line.sigma must be >= 0 rad, got {line.sigma!r}")
+    if cross is not None:
+        _finite("cross.u (px)", cross.u)
+        _finite("cross.v (px)", cross.v)
+        if _finite("cross.pixel_sigma (px)", cross.pixel_sigma) < 0:
+            raise GeometryError(f"cross.pixel_sigma must be >= 0 px, got {cross.pixel_sigma!r}")
+        if _finite("cross.distance (m)", cross.distance) <= 0:
+            raise GeometryError(f"cross.distance must be > 0 m, got {cross.distance!r}")
+
+
+def _solve_once(geom: UnitGeometry, line: LineObservation | None, cross: CrossObservation | None,
+                rulers: RulerObservation | None, nominal_elevation: float, max_iter: int = 8
+                ) -> tuple[UnitGeometry, int]:
+    g = geom
+    for it in range(1, max_iter + 1):
+        before = np.array([g.roll_offset, g.azimuth_offset, g.elevation_offset])
+        if rulers is not None:
+            eps = elevation_offset_from_rulers(g, rulers.camera, rulers.pan, rulers.tilt, rulers.front, rulers.rear,
+                                               mark_sigma=rulers.mark_sigma).elevation_offset
+            g = g.replace(elevation_offset=eps)
+        if cross is not None:
+            point = cross_point(g, cross.camera, cross.pan, cross.tilt, cross.distance, nominal_elevation)
+
+            def roll_for(beta: float) -> float:
+                if line is None:
+                    return g.roll_offset
+                return roll_offset_from_line(g.replace(azimuth_offset=beta), line.camera, line.pan, line.tilt,
+                                             line.angle, pixel=line.pixel, distance=line.distance)
+
+            def miss(beta: float) -> float:
+                gg = g.replace(azimuth_offset=beta, roll_offset=roll_for(beta))
+                return float(world_to_pixel(gg, cross.camera, cross.pan, cross.tilt, point)[0]) - cross.u
+
+            lo, hi = g.azimuth_offset - 0.1, g.azimuth_offset + 0.1
+            if not miss(lo) * miss(hi) <= 0:  # also NaN: the cross behind the camera
+                raise GeometryError("no azimuth offset within ±0.1 rad puts the cross where it was clicked: "
+                                    "check the cross's distance and that the right cross was clicked")
+            beta = float(brentq(miss, lo, hi, xtol=1e-13, rtol=1e-13))
+            g = g.replace(azimuth_offset=beta, roll_offset=roll_for(beta))
+        elif line is not None:
+            g = g.replace(roll_offset=roll_offset_from_line(g, line.camera, line.pan, line.tilt, line.angle,
+                                                            pixel=line.pixel, distance=line.distance))
+        after = np.array([g.roll_offset, g.azimuth_offset, g.elevation_offset])
+        if np.max(np.abs(after - before)) < 1e-10:
+            return g, it
+    return g, max_iter
+
+
+def solve_rectification(geom: UnitGeometry, *, line: LineObservation | None = None,
+                        cross: CrossObservation | None = None, rulers: RulerObservation | None = None,
+                        nominal_elevation: float | None = None) -> RectificationSolution:
+    """The offsets (rad) that explain every given measurement through the chain.
+
+    ``geom`` the unit's model (its level should come from the inclinometer first); offsets
+    no measurement gives are kept from it. ``nominal_elevation`` (rad) the bracket's mount
+    elevation the cross is placed by (default ``geom.elevation_offset``). The line gives
+    ``roll_offset``, the cross ``azimuth_offset`` and the rulers ``elevation_offset``, each
+    with the others' effect taken out. 1-sigmas are propagated linearly: each measurement
+    moved by its own 1-sigma, the shifts of the re-solved offsets added in quadrature.
+    Raises GeometryError when nothing is given or no offsets explain the measurements.
+    """
+    if not isinstance(geom, UnitGeometry):
+        raise GeometryError(f"geom must be a UnitGeometry, got {type(geom).__name__}")
+    if line is None and cross is None and rulers is None:
+        raise GeometryError("no rectification measurement yet: measure the line, click the cross or enter the rulers")
+    _check_observations(line, cross, rulers)
+    nominal = geom.elevation_offset if nominal_elevation is None else _finite("nominal_elevation (rad)",
+                                                                              nominal_elevation)
+    g, iterations = _solve_once(geom, line, cross, rulers, nominal)
+    base = np.array([g.roll_offset, g.azimuth_offset, g.elevation_offset])
+    var = np.zeros(3)
+    perturbed = []
+    if line is not None:
+        perturbed.append((replace(line, angle=line.angle + line.sigma), cross, rulers))
+    if cross is not None:
+        perturbed.append((line, replace(cross, u=cross.u + cross.pixel_sigma), rulers))
+    if rulers is not None:
+        s = rulers.mark_sigma
+        perturbed.append((line, cross, replace(rulers, front=(rulers.front[0], rulers.front[1] + s))))
+        perturbed.append((line, cross, replace(rulers, rear=(rulers.rear[0], rulers.rear[1] + s))))
+    for ln, cr, ru in perturbed:
+        gp, _ = _solve_once(g, ln, cr, ru, nominal)
+        var += (np.array([gp.roll_offset, gp.azimuth_offset, gp.elevation_offset]) - base) ** 2
+    sig = np.sqrt(var)
+    nan = float("nan")
+    return RectificationSolution(
+        g.roll_offset, g.azimuth_offset, g.elevation_offset,
+        float(sig[0]) if line is not None else nan,
+        float(sig[1]) if cross is not None else nan,
+        float(sig[2]) if rulers is not None else nan,
+        iterations,
+    )

@@ -1,5 +1,6 @@
-"""Deployment files: the shipped ones load, values convert to SI, save/load round-trips,
-and every kind of bad input is a ConfigError naming the file, the key path and the form."""
+"""Deployment files: the shipped ones load, values convert to SI, save/load round-trips
+(the wizards' 1-sigmas too), and every kind of bad input is a ConfigError naming the
+file, the key path and the form."""
 import copy
 import math
 import tomllib
@@ -11,6 +12,7 @@ import tomli_w
 
 from ols_app.config.deployment import (
     Deployment,
+    StationSigmas,
     deployment_from_dict,
     deployment_to_dict,
     load_deployment,
@@ -205,6 +207,88 @@ def test_round_trip_keeps_calibration_and_wizard_results(tmp_path):
         assert getattr(back.geometry, name) == pytest.approx(getattr(stationed.geometry, name), rel=1e-11, abs=1e-15)
 
 
+# ------------------------------------------------------------------ 1-sigmas of the wizards
+# The file's values for station T2 (mrad, px) and the SI fields they load into.
+T2_SIGMAS = {
+    ("heading_sigma_mrad",): ("heading", 1e-3),
+    ("level", "pitch_sigma_mrad"): ("level_pitch", 1e-3),
+    ("level", "roll_sigma_mrad"): ("level_roll", 1e-3),
+    ("rectification", "azimuth_offset_sigma_mrad"): ("azimuth_offset", 1e-3),
+    ("rectification", "roll_offset_sigma_mrad"): ("roll_offset", 1e-3),
+    ("rectification", "elevation_offset_sigma_mrad"): ("elevation_offset", 1e-3),
+    ("camera", "reprojection_rms_px"): ("reprojection_rms", 1.0),
+    ("camera", "fx_sigma_px"): ("fx", 1.0),
+    ("camera", "fy_sigma_px"): ("fy", 1.0),
+    ("camera", "cx_sigma_px"): ("cx", 1.0),
+    ("camera", "cy_sigma_px"): ("cy", 1.0),
+}
+T2_VALUES = (0.25, 0.12, 0.09, 0.3, 0.17, 0.141, 0.21, 2, 0.77, 0.35, 0.4)  # fx_sigma_px an integer
+
+
+def _with_t2_sigmas(data: dict) -> dict:
+    st = next(x for x in data["stations"] if x["id"] == "T2")
+    for path, value in zip(T2_SIGMAS, T2_VALUES):
+        node = st
+        for key in path[:-1]:
+            node = node.setdefault(key, {})
+        node[path[-1]] = value
+    return data
+
+
+def test_sigmas_load_as_si_and_round_trip(tmp_path):
+    path = write(tmp_path, _with_t2_sigmas(raw(EQUILATERAL)))
+    dep = load_deployment(path)
+    sig = dep.station("T2").sigmas
+    for ((_, (name, to_si)), value) in zip(T2_SIGMAS.items(), T2_VALUES):
+        assert getattr(sig, name) == pytest.approx(value * to_si, rel=1e-15), name
+        assert isinstance(getattr(sig, name), float)
+    assert dep.station("T1").sigmas == StationSigmas()  # nothing measured: all None
+    saved = save_deployment(dep, tmp_path / "saved.toml")
+    back = raw(saved)
+    for st_in, st_out in zip(raw(path)["stations"], back["stations"]):
+        for keys in T2_SIGMAS:
+            a, b = st_in, st_out
+            for key in keys:
+                a, b = (a or {}).get(key), (b or {}).get(key)
+            assert (a is None) == (b is None), (st_in["id"], keys)
+            if a is not None:
+                assert b == pytest.approx(a, rel=1e-12), (st_in["id"], keys)
+    # A station without sigmas gets no sigma keys: the file keeps to what was measured.
+    t1 = next(x for x in back["stations"] if x["id"] == "T1")
+    assert not [k for k in tomli_w.dumps(t1).splitlines() if "sigma" in k or "rms" in k]
+    again = save_deployment(load_deployment(saved), tmp_path / "again.toml")
+    assert again.read_text() == saved.read_text()
+    assert load_deployment(again).station("T2").sigmas == sig
+
+
+def test_pointing_sigma_uses_the_stations_own_sigmas_else_the_options():
+    dep = load_deployment(EQUILATERAL)
+    o = dep.options
+    t2 = dep.station("T2")
+    # No saved sigma: what the back end used for every station so far.
+    assert dep.pointing_sigma("T2") == pytest.approx(math.hypot(o.heading_sigma, o.level_sigma), rel=1e-12)
+    # Only a heading measured: the level falls back to the options'.
+    dep2 = dep.with_station(t2.replace(sigmas=StationSigmas(heading=0.11e-3)))
+    assert dep2.pointing_sigma("T2") == pytest.approx(math.hypot(0.11e-3, o.level_sigma), rel=1e-12)
+    # Both level axes alike: one axis's sigma is that value.
+    dep3 = dep.with_station(t2.replace(sigmas=StationSigmas(heading=0.11e-3, level_pitch=0.05e-3,
+                                                            level_roll=0.05e-3)))
+    assert dep3.pointing_sigma("T2") == pytest.approx(math.hypot(0.11e-3, 0.05e-3), rel=1e-12)
+    assert dep3.pointing_sigma("T1") == dep.pointing_sigma("T1")
+    # Pitch and roll differ: the level sigma of an axis between them, in their range.
+    dep4 = dep.with_station(t2.replace(sigmas=StationSigmas(heading=0.0, level_pitch=0.03e-3, level_roll=0.07e-3)))
+    assert 0.03e-3 < dep4.pointing_sigma("T2") < 0.07e-3
+    with pytest.raises(ConfigError, match="T9"):
+        dep.pointing_sigma("T9")
+
+
+@pytest.mark.parametrize("value, fragment", [(-0.1e-3, "-0.0001"), (float("nan"), "nan"), ("0.1", "'0.1'"),
+                                             (True, "True"), (float("inf"), "inf")])
+def test_bad_sigma_in_code_names_the_field(value, fragment):
+    with pytest.raises(ConfigError, match=rf"heading must be a finite number >= 0 or None, got {fragment}"):
+        StationSigmas(heading=value)
+
+
 def test_deployment_from_dict_names_its_source():
     data = raw(EQUILATERAL)
     data["stations"][0]["heading_deg"] = "north"
@@ -281,6 +365,19 @@ BAD = [
     (_set("stations[1].links.ele_cam_m", [0.0, 0.0, 50.0]), "stations[1].links.ele_cam_m[2]", "out of range"),
     (_set("stations[1].rectification", {"azimuth_offset_mrad": 5000.0}),
      "stations[1].rectification.azimuth_offset_mrad", "out of range"),
+    # the wizards' 1-sigmas
+    (_set("stations[1].heading_sigma_mrad", -0.1), "stations[1].heading_sigma_mrad", "out of range"),
+    (_set("stations[1].heading_sigma_mrad", 5000.0), "stations[1].heading_sigma_mrad", "[0, 1000]"),
+    (_set("stations[1].level.pitch_sigma_mrad", "small"), "stations[1].level.pitch_sigma_mrad", "expected a number"),
+    (_set("stations[2].rectification.elevation_offset_sigma_mrad", float("nan")),
+     "stations[2].rectification.elevation_offset_sigma_mrad", "not finite"),
+    (_set("stations[1].camera.reprojection_rms_px", True), "stations[1].camera.reprojection_rms_px", "a boolean"),
+    (_set("stations[1].camera.fx_sigma_px", 1e9), "stations[1].camera.fx_sigma_px", "out of range"),
+    (_set("stations[1].heading_sigma_deg", 0.01), "stations[1].heading_sigma_deg", "'heading_sigma_mrad'"),
+    (_set("stations[1].rectification.roll_offset_sigma_deg", 0.01),
+     "stations[1].rectification.roll_offset_sigma_deg", "'roll_offset_sigma_mrad'"),
+    (_set("stations[3].level.pitch_sigma", 0.1), "stations[3].level.pitch_sigma", "'pitch_sigma_mrad'"),
+    (_set("stations[0].camera.rms_px", 0.1), "stations[0].camera.rms_px", "known keys"),
     # ids, roles, addresses
     (_set("stations[2].id", "T1"), "stations[2].id", "duplicate id 'T1'"),
     (_set("stations[2].id", "T 2"), "stations[2].id", "letters, digits"),

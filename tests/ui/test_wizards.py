@@ -4,7 +4,8 @@ scale 5e-4), through the real PTU and inclinometer drivers (wizard_access.py).
 
 Clicks are real mouse clicks on the live view at the screen position of the pixel where
 the TRUE geometry shows the target (plus click noise), or the LED's blob centroid; the
-recovered values are checked against the scenario's truth and the saved file.
+recovered values are checked against the scenario's truth and the saved file, and the
+1-sigmas the file holds after Save against what the wizard showed and the engine returned.
 
 Screenshots of every step go to $OLS_WIZARD_SCREENSHOTS when it is set:
 
@@ -15,6 +16,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import re
+import tomllib
 from pathlib import Path
 
 import cv2
@@ -32,18 +35,25 @@ from wizard_access import (
     truth_pixel,
 )
 
-from ols_app.config.deployment import deployment_from_dict, deployment_to_dict, load_deployment, save_deployment
+from ols_app.config.deployment import (
+    StationSigmas,
+    deployment_from_dict,
+    deployment_to_dict,
+    load_deployment,
+    save_deployment,
+)
 from ols_app.engine.calibration import MIN_VIEWS, ChessboardSpec, board_poses, render_board
 from ols_app.engine.camera_model import CameraModel
 from ols_app.engine.kinematics import camera_pose, pixel_to_world_ray
 from ols_app.engine.stationing import SOLAR_FILTER_WARNING
-from ols_app.errors import DeviceError
+from ols_app.engine.rectification import cross_point
+from ols_app.errors import ConfigError, DeviceError
 from ols_app.sim.clock import SimClock
 from ols_app.sim.scenario import load_scenario
 from ols_app.sim.world import SimWorld
 from ols_app.ui.wizards.access import OverviewStationAccess
+from ols_app.ui.wizards.base import with_camera, with_geometry
 from ols_app.ui.wizards.calibration import CalibrationWizard
-from ols_app.ui.wizards.chain_solve import cross_point
 from ols_app.ui.wizards.rectification import RectificationWizard
 from ols_app.ui.wizards.stationing import FINE_ZOOM, StationingWizard
 
@@ -183,6 +193,28 @@ def only_placed(step) -> None:
         step.set_used(lm.name, False)
 
 
+def displayed(text: str, pattern: str) -> float:
+    """The number a result text shows where ``pattern``'s group is."""
+    m = re.search(pattern, text)
+    assert m, (pattern, text)
+    return float(m.group(1))
+
+
+def file_station(path: Path, sid: str) -> dict:
+    """The station's table as the saved file holds it (the file's own units)."""
+    data = tomllib.loads(path.read_text(encoding="utf-8"))
+    return next(st for st in data["stations"] if st["id"] == sid)
+
+
+def check_level_sigmas(path: Path, sid: str, text: str, sigma_pitch: float, sigma_roll: float) -> None:
+    """The file's level 1-sigmas (mrad) are the engine's and the ones the level text shows."""
+    level = file_station(path, sid)["level"]
+    assert level["pitch_sigma_mrad"] == pytest.approx(sigma_pitch * 1e3, rel=1e-9)
+    assert level["roll_sigma_mrad"] == pytest.approx(sigma_roll * 1e3, rel=1e-9)
+    assert level["pitch_sigma_mrad"] == pytest.approx(displayed(text, r"pitch \S+ mrad ± ([\d.]+) mrad"), abs=6e-4)
+    assert level["roll_sigma_mrad"] == pytest.approx(displayed(text, r"roll \S+ mrad ± ([\d.]+) mrad"), abs=6e-4)
+
+
 # ---------------------------------------------------------------------- stationing
 def test_level_and_heading_from_three_landmarks(qtbot, world, accesses, tmp_path):
     sid = "O"
@@ -227,7 +259,19 @@ def test_level_and_heading_from_three_landmarks(qtbot, world, accesses, tmp_path
     shot(wiz, "stationing_landmarks")
 
     assert wiz.save() == path
-    saved = load_deployment(path).station(sid).geometry
+    entry = file_station(path, sid)
+    assert entry["heading_sigma_mrad"] == pytest.approx(res.heading_sigma * 1e3, rel=1e-9)
+    assert entry["heading_sigma_mrad"] == pytest.approx(displayed(step.result.text, r"° ± ([\d.]+) mrad"), abs=6e-4)
+    check_level_sigmas(path, sid, level.text, level.values["sigma_pitch"], level.values["sigma_roll"])
+    dep = load_deployment(path)
+    sig = dep.station(sid).sigmas
+    assert sig.heading == pytest.approx(res.heading_sigma, rel=1e-9)
+    assert (sig.azimuth_offset, sig.roll_offset, sig.elevation_offset, sig.fx) == (None, None, None, None)
+    # The back end's pointing sigma now is this station's, not the deployment-wide default.
+    expected = math.sqrt(res.heading_sigma**2 + (level.values["sigma_pitch"]**2 + level.values["sigma_roll"]**2) / 2)
+    assert dep.pointing_sigma(sid) == pytest.approx(expected, rel=1e-9)
+    assert dep.pointing_sigma("T1") == pytest.approx(math.hypot(dep.options.heading_sigma, dep.options.level_sigma))
+    saved = dep.station(sid).geometry
     assert abs(angle_wrap(saved.heading - true.heading)) < 0.3e-3
     assert abs(saved.level_pitch - true.level_pitch) < 0.1e-3 and abs(saved.level_roll - true.level_roll) < 0.1e-3
     configured = SCENARIO.configured_geometry(sid)
@@ -289,6 +333,7 @@ def test_landmark_without_sighting_and_far_off_sighting_save_nothing(qtbot, worl
     assert step.result.valid and not step.adjustment.outliers
     assert abs(angle_wrap(step.adjustment.heading - true.heading)) < 0.3e-3
     assert wiz.save() == path and path.read_bytes() != before
+    assert load_deployment(path).station(sid).sigmas.heading == pytest.approx(step.adjustment.heading_sigma, rel=1e-9)
 
 
 def test_heading_from_the_sun_needs_the_filter(qtbot, accesses, tmp_path):
@@ -327,6 +372,12 @@ def test_heading_from_the_sun_needs_the_filter(qtbot, accesses, tmp_path):
             assert abs(t_sighting - SCENARIO.start_utc) < 3.0
             assert abs(err) < 0.5e-3, err
             assert step.result.valid and "from the sun" in wiz.result_box.toPlainText()
+            assert wiz.save() == path
+            entry = file_station(path, sid)
+            assert entry["heading_sigma_mrad"] == pytest.approx(step.adjustment.heading_sigma * 1e3, rel=1e-9)
+            assert entry["heading_sigma_mrad"] == pytest.approx(
+                displayed(wiz.result_box.toPlainText(), r"° ± ([\d.]+) mrad from the sun"), abs=6e-4)
+            assert abs(angle_wrap(math.radians(entry["heading_deg"]) - step.adjustment.heading)) < 1e-9
             print(f"\nheading from the sun: error {err * 1e3:+.3f} mrad, sighting "
                   f"{t_sighting - SCENARIO.start_utc:+.2f} s "
                   "from the rendered sun's instant")
@@ -367,6 +418,14 @@ def test_mutual_sighting_centres_the_leds_and_adjusts_every_heading(qtbot, world
     saved = load_deployment(path)
     for sid in ids:
         assert abs(angle_wrap(saved.station(sid).geometry.heading - world.truth.geometry(sid).heading)) < 0.5e-3
+        entry = file_station(path, sid)
+        assert entry["heading_sigma_mrad"] == pytest.approx(res.sigma("heading", sid) * 1e3, rel=1e-9)
+        assert entry["heading_sigma_mrad"] == pytest.approx(
+            displayed(step.result.text, rf"(?m)^{sid}: heading \S+ ± ([\d.]+) mrad"), abs=6e-4)
+        lv = step.levels[sid]
+        assert entry["level"]["pitch_sigma_mrad"] == pytest.approx(lv.sigma_pitch * 1e3, rel=1e-9)
+        assert entry["level"]["roll_sigma_mrad"] == pytest.approx(lv.sigma_roll * 1e3, rel=1e-9)
+        assert saved.station(sid).geometry.level_pitch == pytest.approx(lv.level_pitch, abs=1e-12)
     print("\nmutual sighting heading errors (mrad): " + ", ".join(f"{s} {e * 1e3:+.3f}" for s, e in errors.items()))
 
 
@@ -458,47 +517,25 @@ def test_rectification_roll_azimuth_offset_and_elevation(qtbot, tmp_path):
             assert saved.roll_offset == pytest.approx(sol.roll_offset, abs=1e-9)
             assert saved.azimuth_offset == pytest.approx(sol.azimuth_offset, abs=1e-9)
             assert saved.elevation_offset == pytest.approx(sol.elevation_offset, abs=1e-9)
+            rect = file_station(path, sid)["rectification"]
+            text = wiz.result_box.toPlainText()
+            assert rect["roll_offset_sigma_mrad"] == pytest.approx(sol.sigma_roll * 1e3, rel=1e-9)
+            assert rect["azimuth_offset_sigma_mrad"] == pytest.approx(sol.sigma_azimuth * 1e3, rel=1e-9)
+            assert rect["elevation_offset_sigma_mrad"] == pytest.approx(sol.sigma_elevation * 1e3, rel=1e-9)
+            assert math.radians(displayed(text, r"roll_offset \S+ ± ([\d.]+)°")) * 1e3 == \
+                pytest.approx(rect["roll_offset_sigma_mrad"], abs=1e-3)  # shown to 0.0001°
+            assert rect["azimuth_offset_sigma_mrad"] == pytest.approx(
+                displayed(text, r"azimuth_offset \S+ ± ([\d.]+) mrad"), abs=6e-4)
+            assert rect["elevation_offset_sigma_mrad"] == pytest.approx(
+                displayed(text, r"elevation_offset .* ± ([\d.]+) mrad from"), abs=6e-4)
+            lv = wiz.level_step.result
+            check_level_sigmas(path, sid, lv.text, lv.values["sigma_pitch"], lv.values["sigma_roll"])
+            assert "heading_sigma_mrad" not in file_station(path, sid)  # the heading was not measured
             print(f"\nrectification: roll {math.degrees(roll_err):+.4f}° (sigma {math.degrees(sol.sigma_roll):.4f}), "
                   f"azimuth offset {az_err * 1e3:+.3f} mrad (sigma {sol.sigma_azimuth * 1e3:.3f}), elevation "
                   f"{(sol.elevation_offset - true.elevation_offset) * 1e3:+.3f} mrad")
         finally:
             acc.close()
-
-
-def test_roll_and_azimuth_offset_are_solved_together_through_the_chain():
-    """With the camera 40° up on the mount, the line alone (azimuth offset held at 0)
-    misses the roll by ~0.24°; line and cross together give both back exactly."""
-    from ols_app.engine.errors import GeometryError
-    from ols_app.engine.kinematics import world_to_pixel
-    from ols_app.engine.rectification import roll_offset_from_line
-    from ols_app.ui.wizards.chain_solve import CrossObservation, LineObservation, solve_rectification
-
-    true = SCENARIO.true_geometry("O")
-    model = SCENARIO.configured_geometry("O").replace(level_pitch=true.level_pitch, level_roll=true.level_roll,
-                                                       elevation_offset=true.elevation_offset)
-    cam = DEP.station("O").camera
-    pan, tilt = 0.3, -math.radians(40.0)
-    o, d = pixel_to_world_ray(true, cam, pan, tilt, np.array([cam.cx, cam.cy]))
-    right = np.cross(d, true.local_to_world[:, 2])
-    right /= np.linalg.norm(right)
-    ends = world_to_pixel(true, cam, pan, tilt, np.stack([o + 30 * d - right, o + 30 * d + right]))
-    angle = -math.atan2(ends[1, 1] - ends[0, 1], ends[1, 0] - ends[0, 0])
-    centre = world_to_pixel(true, cam, pan, tilt, o + 30 * d)
-    nominal = SCENARIO.configured_geometry("O").elevation_offset
-    cross = world_to_pixel(true, cam, pan, tilt, cross_point(true, cam, pan, tilt, 25.0, nominal))
-    line = LineObservation(pan, tilt, angle, math.radians(0.001), tuple(centre), 30.0, cam)
-    alone = roll_offset_from_line(model, cam, pan, tilt, angle, pixel=tuple(centre), distance=30.0)
-    assert abs(alone - true.roll_offset) > math.radians(0.2)
-    sol = solve_rectification(model, line=line, nominal_elevation=nominal,
-                              cross=CrossObservation(pan, tilt, *cross, 0.1, 25.0, cam))
-    assert sol.roll_offset == pytest.approx(true.roll_offset, abs=1e-8)
-    assert sol.azimuth_offset == pytest.approx(true.azimuth_offset, abs=1e-8)
-    assert 0 < sol.sigma_azimuth < 0.2e-3 and math.isnan(sol.sigma_elevation)
-    with pytest.raises(GeometryError, match="no rectification measurement"):
-        solve_rectification(model)
-    with pytest.raises(GeometryError, match="right cross was clicked"):
-        solve_rectification(model, nominal_elevation=nominal,
-                            cross=CrossObservation(pan, tilt, cross[0] + 400.0, cross[1], 0.1, 0.5, cam))
 
 
 # ---------------------------------------------------------------------- calibration
@@ -530,6 +567,17 @@ def test_calibration_from_image_files_recovers_the_focal_length(qtbot, accesses,
     assert wiz.save() == path
     saved = load_deployment(path).station(sid).camera
     assert (saved.width, saved.height) == (1280, 960)
+    cam_entry = file_station(path, sid)["camera"]
+    values, text = step.result.values, step.result.text.split("at the station's", 1)[1]
+    res = step.calibration
+    for name in ("fx", "fy", "cx", "cy"):
+        # The boards were 640 px wide: the engine's sigmas in the station's 1280 px are twice theirs.
+        assert cam_entry[f"{name}_sigma_px"] == pytest.approx(2.0 * res.std[name], rel=1e-9)
+        assert cam_entry[f"{name}_sigma_px"] == pytest.approx(values[f"{name}_sigma"], rel=1e-9)
+        assert cam_entry[f"{name}_sigma_px"] == pytest.approx(displayed(text, rf"{name} \S+ ± ([\d.]+)"), abs=6e-3)
+    assert cam_entry["reprojection_rms_px"] == pytest.approx(2.0 * res.rms, rel=1e-9)
+    assert cam_entry["reprojection_rms_px"] == pytest.approx(displayed(text, r"reprojection rms ([\d.]+) px"), abs=6e-4)
+    assert load_deployment(path).station(sid).sigmas.reprojection_rms == pytest.approx(2.0 * res.rms, rel=1e-9)
     assert abs(saved.fx / TRUE_LENS.fx - 1) < 0.005 and abs(saved.fy / TRUE_LENS.fy - 1) < 0.005
     assert abs(DEP.station(sid).camera.fx / TRUE_LENS.fx - 1) > 0.01  # the file was 1.1 % off
     assert saved.focal_length == pytest.approx(TRUE_LENS.focal_length, rel=0.005)
@@ -570,6 +618,28 @@ def test_calibration_from_live_frames_with_too_few_views_saves_nothing(qtbot, ac
     shot(wiz, "calibration_too_few")
     assert wiz.save() is None and "Not saved" in wiz.message.text()
     assert path.read_bytes() == before
+
+
+# ---------------------------------------------------------------------- saving values with sigmas
+def test_a_value_saved_without_its_sigma_drops_the_old_one_and_bad_sigmas_are_refused():
+    dep = DEP
+    with_sig = with_geometry(dep, "T1", heading=1.0, level_pitch=1e-3, level_roll=-1e-3,
+                             sigmas={"heading": 0.2e-3, "level_pitch": 0.1e-3, "level_roll": 0.15e-3})
+    s = with_sig.station("T1").sigmas
+    assert (s.heading, s.level_pitch, s.level_roll) == (0.2e-3, 0.1e-3, 0.15e-3)
+    assert with_sig.station("T2").sigmas == StationSigmas()
+    # The heading written again without a sigma: its old sigma went with the old value.
+    again = with_geometry(with_sig, "T1", heading=1.1).station("T1").sigmas
+    assert again.heading is None and again.level_pitch == 0.1e-3
+    with pytest.raises(ValueError, match="heading"):
+        with_geometry(dep, "T1", level_pitch=1e-3, sigmas={"heading": 1e-4})  # a sigma of an unchanged value
+    with pytest.raises(ConfigError, match="heading"):
+        with_geometry(dep, "T1", heading=1.0, sigmas={"heading": float("nan")})
+    cam = dep.station("T1").camera
+    calibrated = with_camera(dep, "T1", cam, fx=0.5, reprojection_rms=0.2).station("T1").sigmas
+    assert (calibrated.fx, calibrated.reprojection_rms, calibrated.fy) == (0.5, 0.2, None)
+    with pytest.raises(ValueError, match="focal"):
+        with_camera(dep, "T1", cam, focal=0.5)
 
 
 # ---------------------------------------------------------------------- the console

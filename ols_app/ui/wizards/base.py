@@ -4,7 +4,9 @@ with its uncertainty, and a Save button that writes the results into the deploym
 A :class:`Wizard` holds one station (its :class:`~ols_app.ui.wizards.access.StationAccess`)
 and a list of :class:`WizardStep` pages. A step measures, computes (in ``engine``) and
 hands a :class:`StepResult` to the wizard: its text (values with 1-sigma), whether it
-is valid, and how to write it into a deployment. **Save** reads the deployment file as it
+is valid, and how to write it into a deployment: the values together with their 1-sigmas
+(:func:`with_geometry`, :func:`with_camera`; a value written without one drops the
+sigma the file had for the old value). **Save** reads the deployment file as it
 is now, applies every step's result in step order and writes it back atomically; it
 refuses, naming the step and the problem, while any step's latest result is invalid,
 and when there is nothing to save.
@@ -19,12 +21,12 @@ import math
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import numpy as np
 from PySide6 import QtCore, QtGui, QtWidgets
 
-from ols_app.config.deployment import Deployment, load_deployment, save_deployment
+from ols_app.config.deployment import Deployment, StationSigmas, load_deployment, save_deployment
 from ols_app.engine.camera_model import CameraModel
 from ols_app.engine.kinematics import UnitGeometry
 from ols_app.errors import OlsError
@@ -51,22 +53,40 @@ class StepResult:
     apply: Callable[[Deployment], Deployment] | None = None
 
 
-def with_geometry(dep: Deployment, station_id: str, **changes: Any) -> Deployment:
+def with_geometry(dep: Deployment, station_id: str, *, sigmas: Mapping[str, float] | None = None,
+                  **changes: Any) -> Deployment:
     """``dep`` with fields of one station's geometry changed. A new ``position`` (ENU m)
-    also moves the station's lat/lon/alt (what the file stores) and its local north/up."""
+    also moves the station's lat/lon/alt (what the file stores) and its local north/up.
+
+    ``sigmas`` the 1-sigmas (rad) of changed fields, by the field's name
+    (:attr:`StationSigmas.GEOMETRY`); a changed field given none loses the sigma the
+    file had: it belonged to the old value."""
     st = dep.station(station_id)
+    sigmas = dict(sigmas or {})
+    stray = set(sigmas) - (set(changes) & set(StationSigmas.GEOMETRY))
+    if stray:
+        raise ValueError(f"sigmas {sorted(stray)} are not of changed fields with a 1-sigma "
+                         f"(changed: {sorted(changes)}; with a sigma: {', '.join(StationSigmas.GEOMETRY)})")
     geom = st.geometry.replace(**changes)
     kw: dict[str, Any] = {}
     if "position" in changes:
         lat, lon, alt = (float(x) for x in dep.frame.to_geodetic(np.asarray(geom.position, dtype=float)))
         geom = geom.replace(local_to_world=dep.frame.rotation_to_world(lat, lon))
         kw = {"lat": lat, "lon": lon, "alt": alt}
-    return dep.with_station(st.replace(geometry=geom, **kw))
+    changed = {name: sigmas.get(name) for name in changes if name in StationSigmas.GEOMETRY}
+    return dep.with_station(st.replace(geometry=geom, sigmas=st.sigmas.replace(**changed), **kw))
 
 
-def with_camera(dep: Deployment, station_id: str, camera: CameraModel) -> Deployment:
-    """``dep`` with one station's camera model replaced."""
-    return dep.with_station(dep.station(station_id).replace(camera=camera))
+def with_camera(dep: Deployment, station_id: str, camera: CameraModel, **sigmas: float) -> Deployment:
+    """``dep`` with one station's camera model replaced, with the calibration's 1-sigmas
+    (px at the camera's resolution) named as in :attr:`StationSigmas.CAMERA`
+    (``reprojection_rms``, ``fx``, ``fy``, ``cx``, ``cy``); those not given are dropped."""
+    stray = set(sigmas) - set(StationSigmas.CAMERA)
+    if stray:
+        raise ValueError(f"camera sigmas {sorted(stray)} unknown; expected some of {', '.join(StationSigmas.CAMERA)}")
+    st = dep.station(station_id)
+    new = st.sigmas.replace(**{name: sigmas.get(name) for name in StationSigmas.CAMERA})
+    return dep.with_station(st.replace(camera=camera, sigmas=new))
 
 
 def button(text: str, name: str) -> QtWidgets.QPushButton:

@@ -6,7 +6,8 @@ is shaded over the live view (green: cells the corners have reached, red: not ye
 the technician knows where to hold the board next. *Calibrate* gives the camera model
 with the RMS reprojection error, each view's error and the 1-sigmas of fx, fy, cx, cy.
 Save writes the model, at the station camera's own resolution (previews and binned
-images are scaled back), into the station's ``[stations.camera]``.
+images are scaled back), into the station's ``[stations.camera]`` with its 1-sigmas and
+the reprojection rms in the station's pixels (``fx_sigma_px``, ..., ``reprojection_rms_px``).
 """
 from __future__ import annotations
 
@@ -262,14 +263,19 @@ class BoardStep(WizardStep):
         old = self.wizard.station_camera
         f_mm = model.focal_length * 1e3 if model.pixel_size is not None else float("nan")
         ratio = model.width / res.camera.width
+        # 1-sigmas and rms in pixels of the station's camera, as the file holds them.
+        sigmas = {name: res.std[name] * ratio for name in ("fx", "fy", "cx", "cy")}
+        sigmas["reprojection_rms"] = res.rms * ratio
         text = (f"{res.summary()}\n"
-                f"at the station's {model.width}x{model.height} px: fx {model.fx:.2f} ± {res.std['fx'] * ratio:.2f}"
-                f" px, fy {model.fy:.2f} ± {res.std['fy'] * ratio:.2f} px, cx {model.cx:.2f}, cy {model.cy:.2f}; "
+                f"at the station's {model.width}x{model.height} px: fx {model.fx:.2f} ± {sigmas['fx']:.2f}"
+                f" px, fy {model.fy:.2f} ± {sigmas['fy']:.2f} px, cx {model.cx:.2f} ± {sigmas['cx']:.2f}, "
+                f"cy {model.cy:.2f} ± {sigmas['cy']:.2f} px, reprojection rms {sigmas['reprojection_rms']:.3f} px; "
                 f"focal length {f_mm:.4f} mm (was {old.fx * (old.pixel_size or math.nan) * 1e3:.4f} mm)")
-        self.set_result(StepResult(self.title, text, valid=problem is None, problem=problem,
-                                   values={"fx": model.fx, "fy": model.fy, "cx": model.cx, "cy": model.cy,
-                                           "rms": res.rms, "fx_sigma": res.std["fx"] * ratio},
-                                   apply=lambda dep: with_camera(dep, sid, model)))
+        values = {"fx": model.fx, "fy": model.fy, "cx": model.cx, "cy": model.cy, "rms": res.rms}
+        values.update({f"{name}_sigma": v for name, v in sigmas.items() if name != "reprojection_rms"})
+        values["reprojection_rms"] = sigmas["reprojection_rms"]
+        self.set_result(StepResult(self.title, text, valid=problem is None, problem=problem, values=values,
+                                   apply=lambda dep: with_camera(dep, sid, model, **sigmas)))
         if problem is None:
             self.wizard.calibrated = model
         return res

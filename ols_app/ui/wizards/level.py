@@ -1,6 +1,7 @@
 """The level step both the stationing and the rectification wizard start with: many
 inclinometer readings -> the base plate's level (pitch, roll) with 1-sigma
-(:func:`ols_app.engine.stationing.level_from_inclinometer`), written into the model, and
+(:func:`ols_app.engine.stationing.level_from_inclinometer`), written into the model (and on
+Save into the file, with its 1-sigmas), and
 which tripod leg to lengthen by how much (:func:`~ols_app.engine.stationing.level_guidance`).
 """
 from __future__ import annotations
@@ -64,8 +65,9 @@ class LevelStep(WizardStep):
                 f"{lvl.n} readings, spread {mrad(lvl.spread_pitch)} / {mrad(lvl.spread_roll)})\n{guide.text}")
         if into:
             text += "\nwritten into the model"
-        apply = (lambda dep: with_geometry(dep, sid, level_pitch=lvl.level_pitch, level_roll=lvl.level_roll)) \
-            if into else None
+        sigmas = {"level_pitch": lvl.sigma_pitch, "level_roll": lvl.sigma_roll}
+        apply = (lambda dep: with_geometry(dep, sid, level_pitch=lvl.level_pitch, level_roll=lvl.level_roll,
+                                           sigmas=sigmas)) if into else None
         self.set_result(StepResult(self.title, text, values={"level_pitch": lvl.level_pitch,
                                                              "level_roll": lvl.level_roll,
                                                              "sigma_pitch": lvl.sigma_pitch,

@@ -2,6 +2,7 @@
 the blob is centred automatically (:func:`ols_app.engine.stationing.led_centroid`), and
 one adjustment (:func:`~ols_app.engine.stationing.mutual_adjustment`) gives every
 station's heading. A step of the stationing wizard when it has the other stations too.
+Save writes every station's heading, and the level read here, with their 1-sigmas.
 """
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ from ols_app.engine.kinematics import UnitGeometry, aim, world_to_pixel
 from ols_app.engine.stationing import (
     DEFAULT_LED_OFFSET,
     Adjustment,
+    LevelResult,
     Sighting,
     led_centroid,
     led_position,
@@ -52,7 +54,7 @@ class MutualStep(WizardStep):
         self.pairs = [(o, t) for o in ids for t in ids if o != t]
         self.sightings: dict[tuple[str, str], Sighting] = {}
         self.frames: dict[str, tuple] = {}
-        self.levels: dict[str, tuple[float, float]] = {}
+        self.levels: dict[str, LevelResult] = {}
         self.adjustment: Adjustment | None = None
         self.table = QtWidgets.QTableWidget(len(self.pairs), 3)
         self.table.setObjectName("pair_table")
@@ -96,7 +98,7 @@ class MutualStep(WizardStep):
         g = self.wizard.level_geometry() if sid == self.wizard.station_id else \
             self.wizard.deployment.station(sid).geometry
         if sid in self.levels:
-            g = g.replace(level_pitch=self.levels[sid][0], level_roll=self.levels[sid][1])
+            g = self.levels[sid].apply(g)
         return g
 
     def camera_of(self, sid: str) -> CameraModel:
@@ -120,17 +122,16 @@ class MutualStep(WizardStep):
         level_sigma = self.wizard.deployment.options.level_sigma
 
         def work():
-            out = {}
-            for sid, acc in self.accesses.items():
-                lvl = level_from_inclinometer(acc.inclinometer_samples(20), sensor_sigma=level_sigma)
-                out[sid] = (lvl.level_pitch, lvl.level_roll)
-            return out
+            return {sid: level_from_inclinometer(acc.inclinometer_samples(20), sensor_sigma=level_sigma)
+                    for sid, acc in self.accesses.items()}
 
         self.wizard.run_task("reading every station's level", work, self._levels_done)
 
     def _levels_done(self, levels) -> None:
         self.levels.update(levels)
-        self.wizard.show_info("levels: " + ", ".join(f"{s} {mrad(p)}/{mrad(r)}" for s, (p, r) in levels.items()))
+        self.wizard.show_info("levels (pitch/roll): " + ", ".join(
+            f"{s} {mrad(lv.level_pitch)} ± {mrad(lv.sigma_pitch)} / {mrad(lv.level_roll)} ± {mrad(lv.sigma_roll)}"
+            for s, lv in levels.items()))
 
     def _sight(self, observer: str, target: str) -> tuple[Sighting | None, str, tuple]:
         """Aim ``observer`` at ``target``'s LED and centre the blob (worker thread)."""
@@ -243,18 +244,22 @@ class MutualStep(WizardStep):
             problem = (f"{flagged}. Sight those LEDs again (select the pair, click the LED) or remove the "
                        "outliers, and Adjust again" + (f"; {problem}" if problem else ""))
         headings = {sid: res.value("heading", sid) for sid in ids if "heading" in res.estimates.get(sid, {})}
+        heading_sigmas = {sid: res.sigma("heading", sid) for sid in headings}
         levels = dict(self.levels)
 
         def apply(dep: Deployment) -> Deployment:
             for sid, h in headings.items():
                 kw = {"heading": h}
+                sigmas = {"heading": heading_sigmas[sid]}
                 if sid in levels:
-                    kw.update(level_pitch=levels[sid][0], level_roll=levels[sid][1])
-                dep = with_geometry(dep, sid, **kw)
+                    lv = levels[sid]
+                    kw.update(level_pitch=lv.level_pitch, level_roll=lv.level_roll)
+                    sigmas.update(level_pitch=lv.sigma_pitch, level_roll=lv.sigma_roll)
+                dep = with_geometry(dep, sid, sigmas=sigmas, **kw)
             return dep
 
         values = {f"heading_{sid}": h for sid, h in headings.items()}
-        values.update({f"heading_sigma_{sid}": res.sigma("heading", sid) for sid in headings})
+        values.update({f"heading_sigma_{sid}": s for sid, s in heading_sigmas.items()})
         self.set_result(StepResult(self.title, res.summary(), valid=problem is None, problem=problem,
                                    values=values, apply=apply))
         return res

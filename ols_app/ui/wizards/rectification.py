@@ -2,8 +2,8 @@
 
 Steps (after the level, read from the inclinometer as in stationing), measured with
 :mod:`ols_app.engine.rectification` and solved together through the chain
-(:mod:`ols_app.ui.wizards.chain_solve`: with the 40° mount, roll and azimuth offset each
-move both the image's roll and its sideways pointing):
+(:func:`~ols_app.engine.rectification.solve_rectification`: with the 40° mount, roll and
+azimuth offset each move both the image's roll and its sideways pointing):
 
 a. **Roll** about the optical axis: the live stream blended with its mirror about the
    principal point's column (a level line and its mirror cross in an X until the camera
@@ -17,7 +17,8 @@ c. **Default elevation** with two rulers: tilt until the crosshair meets two ali
    marks, record the joint angles, enter the distances and mark heights.
 
 Save writes roll_offset, azimuth_offset and elevation_offset (the joint solution of the
-steps measured) into the station's ``[stations.rectification]``.
+steps measured) with their 1-sigmas (``*_sigma_mrad``) into the station's
+``[stations.rectification]``, and the level with its 1-sigmas.
 """
 from __future__ import annotations
 
@@ -28,17 +29,20 @@ from PySide6 import QtWidgets
 
 from ols_app.config.deployment import Deployment
 from ols_app.engine.errors import GeometryError
-from ols_app.engine.rectification import LineAngle, line_alignment_angle, mirrored_blend, roll_instruction
-from ols_app.errors import OlsError
-from ols_app.ui.wizards.access import StationAccess
-from ols_app.ui.wizards.base import StepResult, Wizard, WizardStep, button, spin, text_label, with_geometry
-from ols_app.ui.wizards.chain_solve import (
+from ols_app.engine.rectification import (
     CrossObservation,
+    LineAngle,
     LineObservation,
     RectificationSolution,
     RulerObservation,
+    line_alignment_angle,
+    mirrored_blend,
+    roll_instruction,
     solve_rectification,
 )
+from ols_app.errors import OlsError
+from ols_app.ui.wizards.access import StationAccess
+from ols_app.ui.wizards.base import StepResult, Wizard, WizardStep, button, spin, text_label, with_geometry
 from ols_app.ui.wizards.level import LevelStep
 from ols_app.ui.wizards.live_view import FINE_ZOOM
 
@@ -258,10 +262,13 @@ class RectificationWizard(Wizard):
         for name, (step, value, sigma) in fields.items():
             if step.observation is None:
                 continue
-            # Every measured step writes the joint solution (the others' values moved with it).
+            # Every measured step writes the joint solution (the others' values moved with it),
+            # each offset with its 1-sigma.
             measured = {n: v for n, (s, v, _) in fields.items() if s.observation is not None}
+            sigmas = {n: sg for n, (s, _, sg) in fields.items() if s.observation is not None}
             step.set_result(StepResult(step.title, text, values={name: value, f"{name}_sigma": sigma},
-                                       apply=lambda dep, kw=measured: with_geometry(dep, sid, **kw)))
+                                       apply=lambda dep, kw=measured, sg=sigmas: with_geometry(dep, sid, sigmas=sg,
+                                                                                              **kw)))
         measured_n = sum(s.observation is not None for s in steps)
         self.set_progress(measured_n / 3.0, f"{measured_n} of 3 rectification measurements")
         return sol

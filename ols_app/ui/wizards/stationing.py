@@ -17,7 +17,8 @@ Steps, each computed by :mod:`ols_app.engine.stationing`:
    adjustment gives all headings.
 
 Results of later steps start from the level of step 1; Save writes level, heading (and
-an adjusted position as lat/lon/alt) into the deployment file.
+an adjusted position as lat/lon/alt) into the deployment file, the level and the heading
+with their 1-sigmas (``level.pitch_sigma_mrad``, ``roll_sigma_mrad``, ``heading_sigma_mrad``).
 """
 from __future__ import annotations
 
@@ -297,13 +298,17 @@ class LandmarkStep(WizardStep):
         moved = any(n in fit for n in ("east", "north", "up"))
         levelled = "level_pitch" in fit
 
+        sigmas = {"heading": res.heading_sigma}
+        if levelled:
+            sigmas.update(level_pitch=res.sigma("level_pitch"), level_roll=res.sigma("level_roll"))
+
         def apply(dep: Deployment) -> Deployment:
             kw = {"heading": geom.heading}
             if moved:
                 kw["position"] = geom.position
             if levelled:
                 kw.update(level_pitch=geom.level_pitch, level_roll=geom.level_roll)
-            return with_geometry(dep, sid, **kw)
+            return with_geometry(dep, sid, sigmas=sigmas, **kw)
 
         change = (geom.heading - start.heading + math.pi) % (2 * math.pi) - math.pi
         text = (f"heading {math.degrees(res.heading):.4f}° ± {mrad(res.heading_sigma)} "
@@ -416,12 +421,12 @@ class SunStep(WizardStep):
             return None
         self.adjustment = res
         problem = adjustment_problem(res)
-        sid, heading = self.wizard.station_id, res.heading
+        sid, heading, sigma = self.wizard.station_id, res.heading, res.heading_sigma
         self.set_result(StepResult(
             self.title, f"heading {math.degrees(heading):.4f}° ± {mrad(res.heading_sigma)} from the sun\n"
             + res.summary(), valid=problem is None, problem=problem,
             values={"heading": heading, "heading_sigma": res.heading_sigma},
-            apply=lambda dep: with_geometry(dep, sid, heading=heading)))
+            apply=lambda dep: with_geometry(dep, sid, heading=heading, sigmas={"heading": sigma})))
         if problem is None:
             self.wizard.geometry = res.geometry
         return res
