@@ -351,13 +351,17 @@ class Overview:
 
     def _handle_observation(self, sid: str, obs: Observation, now: float) -> None:
         target = self.tasker.target_for(sid, obs)
-        local = obs.track_id
-        if target is not None and not self._consistent(sid, obs, target):
-            target, local = None, ("suspect", obs.track_id)  # fused on its own: a wrong lock must not drag the track
+        # A wrong lock is recorded and shown but not fused: even unlabelled, its bearing
+        # can pass the gate of the track it was cued onto where two stations' geometry is
+        # poor, and drag it.
+        wrong_lock = target is not None and not self._consistent(sid, obs, target)
+        if wrong_lock:
+            target = None
         if self._newest_obs_t is None or obs.t > self._newest_obs_t:
             self._newest_obs_t = obs.t
-        self.fuser.add(Bearing(t=obs.t, station=sid, az=obs.az, el=obs.el, sigma=obs.sigma_rad, target=target,
-                               seq=obs.seq, track_id=local))
+        if not wrong_lock:
+            self.fuser.add(Bearing(t=obs.t, station=sid, az=obs.az, el=obs.el, sigma=obs.sigma_rad, target=target,
+                                   seq=obs.seq, track_id=obs.track_id))
         d = geodesy.aer_to_enu(obs.az, obs.el, 1.0)
         with self._lock:
             view = self._views[sid]
@@ -379,8 +383,8 @@ class Overview:
             ids = [s for s, v in self._views.items() if v.link == "up"]
         if len(ids) < 2:
             return self._last_sys
-        opts = self.deployment.options
-        sigma = math.hypot(opts.heading_sigma, opts.level_sigma)
+        # each station's saved stationing 1-sigmas (the deployment's defaults where none)
+        sigma = np.array([self.deployment.pointing_sigma(s) for s in ids])
         cov = point_covariance(pos, np.array([self._views[s].position_enu for s in ids]), sigma)
         if np.all(np.isfinite(cov)):
             self._last_sys = cov
@@ -389,7 +393,7 @@ class Overview:
     def _consistent(self, sid: str, obs: Observation, target: str) -> bool:
         """Does a labelled bearing agree with the target's fused track (seen by others)?
         A station cued onto the wrong object (cloud texture, a bird) would otherwise bring
-        the label with it and drag the track; its bearing is then fused unlabelled."""
+        the label with it and drag the track; its bearing is then not fused."""
         track = next((t for t in self._tracks if t.label == target), None)
         if track is None or len([s for s in track.stations if s != sid]) < 2:
             return True
@@ -409,7 +413,7 @@ class Overview:
         self._inconsistent[sid] = n
         if n == 1 or n % 50 == 0:
             self.log("warning", sid, f"bearing {miss * 1e3:.1f} mrad off target {target}'s track "
-                                     f"(allowed {allowed * 1e3:.1f}): fused unlabelled")
+                                     f"(allowed {allowed * 1e3:.1f}): not fused")
         if n == 24:  # about 3 s of a wrong lock at 8 Hz: send it back to searching
             self.send(sid, "mode", mode="scan")
             self.event("wrong_lock", station=sid, target=target, miss_mrad=miss * 1e3)
