@@ -174,6 +174,8 @@ class StreamTile(QtWidgets.QFrame):
         layout.addWidget(self.readout)
 
         self._frame_key: Any = None
+        self._shown_status: Any = None
+        self._link_state: str | None = None
         self._image_shape: tuple[int, int] | None = None
         self.scale: float | None = None  # preview px per sensor px of the frame on show
         self.frame_id: int | None = None
@@ -211,13 +213,15 @@ class StreamTile(QtWidgets.QFrame):
     def update_view(self, view, now: float) -> None:
         """Show one StationView of the snapshot (taken at UTC `now`)."""
         link = getattr(view, "link", "never")
-        self.link_label.setText(self._link_text(view))
-        self.link_label.setStyleSheet(f"color: {style.LINK_STATE_COLOURS.get(link, '#aaaaaa')};")
+        _set_text(self.link_label, self._link_text(view))
+        if link != self._link_state:  # a style sheet costs a millisecond: only on a change
+            self._link_state = link
+            self.link_label.setStyleSheet(f"color: {style.LINK_STATE_COLOURS.get(link, '#aaaaaa')};")
         if link != "up":
             self._show_down(view, now)
-        else:
-            self._show_live(view)
-        self.readout.setText(self._readout_text(view))
+        elif not self._show_live(view):
+            return  # the same frame as last tick: nothing to redraw
+        _set_text(self.readout, self._readout_text(view))
 
     def _link_text(self, view) -> str:
         link = getattr(view, "link", "never")
@@ -240,19 +244,27 @@ class StreamTile(QtWidgets.QFrame):
         # Drop the picture: when the link returns, no stale frame flashes up first.
         self.image_item.clear()
         self._frame_key = None
+        self._shown_status = None
         self._image_shape = None
         self.frame_id = None
 
-    def _show_live(self, view) -> None:
+    def _show_live(self, view) -> bool:
+        """Show the view's frame and overlays; False when it is the frame already shown
+        with the same station status (the refresh ticks faster than the streams)."""
+        if self.is_down or self.pages.currentWidget() is not self.view:
+            self.pages.setCurrentWidget(self.view)
         self.is_down = False
-        self.pages.setCurrentWidget(self.view)
         image = getattr(view, "image", None)
         preview = getattr(view, "preview", None)
         if image is None:
             self.waiting.show()
-            return
-        self.waiting.hide()
+            return True
         key = (getattr(preview, "frame_id", None), getattr(preview, "t", None)) if preview is not None else id(image)
+        status = getattr(view, "status", None)
+        if key == self._frame_key and status is self._shown_status:
+            return False
+        self._shown_status = status
+        self.waiting.hide()
         if key != self._frame_key:
             self._frame_key = key
             self.image_item.setImage(display_image(image), autoLevels=False, levels=(0, 255))
@@ -275,6 +287,7 @@ class StreamTile(QtWidgets.QFrame):
         else:
             self.scale, self.sensor_size = 1.0, (w, h)
         self._draw_overlays(view, preview)
+        return True
 
     def _draw_overlays(self, view, preview) -> None:
         s = self.scale or 1.0
@@ -348,3 +361,9 @@ class StreamTile(QtWidgets.QFrame):
         if box[2] < MIN_BOX_SENSOR_PX or box[3] < MIN_BOX_SENSOR_PX:
             return
         self.box_selected.emit(self.station_id, box, int(self.frame_id) if self.frame_id is not None else -1)
+
+
+def _set_text(label, text: str) -> None:
+    """setText re-lays out the label even for the same text: skip it then."""
+    if label.text() != text:
+        label.setText(text)
