@@ -442,7 +442,9 @@ def _cue_rule(path: str, args: dict) -> None:
 
 # Arguments of each command action (validated by Command).
 ACTION_ARGS: dict[str, Validator] = {
-    "mode": record({"mode": (text(choices=COMMAND_MODES), _REQUIRED)}),
+    # reject: the object tracked now is not a target (a wrong or unconfirmed lock): the
+    # station leaves it alone for a while
+    "mode": record({"mode": (text(choices=COMMAND_MODES), _REQUIRED), "reject": (boolean(), False)}),
     "rates": record({"pan_rate": (RATE, _REQUIRED), "tilt_rate": (RATE, _REQUIRED)}),
     "goto": record({"az": (AZ, _REQUIRED), "el": (EL, _REQUIRED)}),
     "cue": record({

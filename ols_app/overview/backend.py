@@ -51,7 +51,7 @@ class _Pending:
 class Overview:
     def __init__(self, deployment: Deployment, security=None, record_dir: Path | None = None,
                  cot_address: str | None = None, clock: Callable[[], float] = time.time,
-                 lost_after_s: float = 2.0, fuse_delay_s: float = 0.25, auto_cue: bool = True,
+                 lost_after_s: float = 1.5, fuse_delay_s: float = 0.25, auto_cue: bool = True,
                  preview_record_s: float = 1.0, fuse_on_arrival: bool = True):
         self.deployment = deployment
         self.frame = deployment.frame
@@ -265,7 +265,7 @@ class Overview:
                             self._pings.add((sid, client.send_command("ping")))
                         except OlsError:
                             pass
-                    self._update_links(now)
+                self._update_links(now)  # every pass: a vanished station shows within lost_after_s
                 # fuse as soon as bearings arrive, at the newest exposure (the fuser
                 # extrapolates the other stations' bearings a frame or so, with inflated
                 # sigma); without new bearings keep stepping so tracks coast and end
@@ -395,7 +395,13 @@ class Overview:
         A station cued onto the wrong object (cloud texture, a bird) would otherwise bring
         the label with it and drag the track; its bearing is then not fused."""
         track = next((t for t in self._tracks if t.label == target), None)
-        if track is None or len([s for s in track.stations if s != sid]) < 2:
+        if track is None:
+            return True
+        # the other stations that hold it now (one fusion step may lack some of them: the
+        # stations' frames are not simultaneous), and are not suspect themselves
+        latest = self.tasker.latest(target)
+        others = [s for s, o in latest.items() if s != sid and obs.t - o.t < 1.0 and s not in self._inconsistent]
+        if len(others) < 2:
             return True
         dt = obs.t - track.t
         if abs(dt) > 2.0:
@@ -415,7 +421,7 @@ class Overview:
             self.log("warning", sid, f"bearing {miss * 1e3:.1f} mrad off target {target}'s track "
                                      f"(allowed {allowed * 1e3:.1f}): not fused")
         if n == 24:  # about 3 s of a wrong lock at 8 Hz: send it back to searching
-            self.send(sid, "mode", mode="scan")
+            self.send(sid, "mode", mode="scan", reject=True)
             self.event("wrong_lock", station=sid, target=target, miss_mrad=miss * 1e3)
         return False
 

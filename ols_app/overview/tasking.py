@@ -22,8 +22,14 @@ RECENT_S = 1.5  # an observation this recent means the station sees the target
 
 class Tasker:
     def __init__(self, overview, auto_cue: bool = True, cooldown_s: float = 12.0,
-                 ray_range_m: tuple[float, float] = (250.0, 4500.0), max_cued: int = 3):
+                 ray_range_m: tuple[float, float] = (250.0, 4500.0), max_cued: int = 3,
+                 confirm_timeout_s: float = 50.0):
         self.ov = overview
+        # A target only its finder sees this long after the others were cued along its
+        # bearing is taken for a false lock (cloud texture, a skyline feature) and released.
+        self.confirm_timeout_s = confirm_timeout_s
+        self._alone_since: dict[str, float] = {}
+        self._manual: set[str] = set()
         self.auto_cue = auto_cue
         self.cooldown_s = cooldown_s
         self.ray_range_m = ray_range_m
@@ -50,8 +56,14 @@ class Tasker:
         if appearance:
             self._appearance[target] = bytes(appearance)
         if manual:  # an operator's choice is cued at once, whatever the cooldowns say
+            self._manual.add(target)
             for key in [k for k in self._cued if k[1] == target]:
                 del self._cued[key]
+
+    def latest(self, target: str) -> dict:
+        """Station -> its newest observation of the target."""
+        with self._lock:
+            return dict(self._latest.get(target, {}))
 
     def target_for(self, station: str, obs) -> str:
         """The global target an observation belongs to (a new id for a new local track)."""
@@ -97,6 +109,9 @@ class Tasker:
         for target, per_station in list(self._latest.items()):
             seeing = {s for s, o in per_station.items() if self.ov.clock() - o.t < RECENT_S}
             if not seeing:
+                self._alone_since.pop(target, None)
+                continue
+            if self._unconfirmed(target, seeing, tracks, now):
                 continue
             # stations searching for this target get the newest geometry about once a second
             refresh = [sid for sid, v in views.items()
@@ -131,6 +146,29 @@ class Tasker:
                     self._cue(sid, target, now, ray={"origin": origin.tolist(), "direction": d.tolist(),
                                                      "range_min": self.ray_range_m[0],
                                                      "range_max": self.ray_range_m[1]}, why=f"bearing of {src}")
+
+    def _unconfirmed(self, target: str, seeing: set, tracks: dict, now: float) -> bool:
+        """Release a lone station's target that no cued station has found in time."""
+        track = self._track_for(target, tracks)
+        if len(seeing) >= 2 or (track is not None and len(track.stations) >= 2) or target in self._manual:
+            self._alone_since.pop(target, None)
+            return False
+        since = self._alone_since.setdefault(target, now)
+        cued = [k for k in self._cued if k[1] == target]
+        if now - since < self.confirm_timeout_s or not cued:
+            return False
+        del self._alone_since[target]
+        for sid in sorted(seeing):
+            self.ov.send(sid, "mode", mode="scan", reject=True)
+            self.ov.log("warning", sid, f"target {target}: seen by {sid} alone for {now - since:.0f} s, no cued "
+                                        f"station found it: taken for a false lock and released")
+            self.ov.event("unconfirmed", station=sid, target=target)
+        for sid, _ in cued:  # the searches for it end too
+            status = getattr(self.ov._views.get(sid), "status", None)
+            if sid not in seeing and getattr(status, "mode", None) == "cue":
+                self.ov.send(sid, "mode", mode="scan")
+        del self._latest[target]
+        return True
 
     def _cue_geometry(self, target: str, track, per_station: dict, seeing: set) -> dict:
         """The newest geometry of a target for a cue: the fused track when there is one,

@@ -1,0 +1,124 @@
+"""Tasking over the real link: stand-in stations (the link's StationServer, as a worker
+runs it) on 127.0.0.1 feed the back end observations and answer its commands.
+
+- a target only its finder sees, which the cued stations never find, is taken for a
+  false lock and released: the finder is told to scan and to leave that object alone;
+- a bearing that disagrees with the track two other stations hold is not fused.
+"""
+import dataclasses
+import math
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ols_app.config.deployment import load_deployment
+from ols_app.engine import geodesy
+from ols_app.link.messages import Observation, Reply, Status
+from ols_app.link.transport import StationServer, free_port_block
+from ols_app.overview.backend import Overview
+
+ROOT = Path(__file__).resolve().parents[2]
+DEPLOYMENT = ROOT / "resources" / "deployments" / "equilateral.toml"
+TARGET = np.array([300.0, 200.0, 150.0])  # world ENU, m
+
+
+class StandIn:
+    """A station's link end: publishes status (and, when told, observations of a fixed
+    point), records every command and acknowledges it."""
+
+    def __init__(self, sid: str, address: str, eye: np.ndarray):
+        self.id, self.eye = sid, eye
+        self.server = StationServer(sid, address)
+        self.commands: list = []
+        self.observe: np.ndarray | None = None
+        self.offset = 0.0  # rad added to the azimuth it reports (a wrong lock)
+        self.target: str | None = None  # the global id a cued station's observations carry
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        k = 0
+        while not self._stop.is_set():
+            now = time.time()
+            while (got := self.server.poll_command(0.0)) is not None:
+                ident, cmd = got
+                self.commands.append(cmd)
+                self.server.reply(ident, Reply(station=self.id, t=now, id=cmd.id, ok=True, error=None, result={}))
+            if k % 5 == 0:
+                self.server.publish(Status(station=self.id, t=now, mode="scan", devices={}, gps=None,
+                                           clock={"source": "system"}, pan=0.0, tilt=0.0, pan_rate=0.0,
+                                           tilt_rate=0.0, az=0.0, el=0.0, fps=10.0, track=None, seq_last=0))
+            if self.observe is not None:
+                az, el, _ = (float(x) for x in geodesy.enu_to_aer(self.observe - self.eye))
+                self.server.publish(Observation(
+                    station=self.id, t=now, seq=0, frame_id=k, exposure_s=0.0, az=(az + self.offset) % (2 * math.pi),
+                    el=el, sigma_rad=3e-4, u=640.0, v=480.0, box=(636.0, 476.0, 8.0, 8.0), pan=0.0, tilt=0.0,
+                    track_id=1, score=0.9, state="tracking", target=self.target, size_px=8.0))
+            k += 1
+            time.sleep(0.1)
+
+    def sent(self, action: str) -> list:
+        return [c for c in self.commands if c.action == action]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+        self.server.close()
+
+
+@pytest.fixture
+def stand_ins():
+    dep = load_deployment(DEPLOYMENT)
+    addresses = {st.id: f"tcp://127.0.0.1:{free_port_block()}" for st in dep.stations}
+    dep = dataclasses.replace(dep, stations=[dataclasses.replace(st, address=addresses[st.id]) for st in dep.stations])
+    stations = {st.id: StandIn(st.id, addresses[st.id], np.asarray(st.geometry.position, float)) for st in dep.stations}
+    ov = Overview(dep).start()
+    try:
+        yield ov, stations
+    finally:
+        ov.close()
+        for s in stations.values():
+            s.close()
+
+
+def _until(pred, timeout: float):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_a_lock_no_cued_station_confirms_is_released(stand_ins):
+    ov, st = stand_ins
+    ov.tasker.confirm_timeout_s = 2.0
+    st["T1"].observe = TARGET  # T1 alone "sees" something the others never find
+    assert _until(lambda: any(s.sent("cue") for sid, s in st.items() if sid != "T1"), 5.0), "nobody was cued"
+    assert _until(lambda: st["T1"].sent("mode"), 6.0), "the lone lock was never released"
+    release = st["T1"].sent("mode")[0]
+    assert release.args["mode"] == "scan" and release.args["reject"] is True
+    assert any(e["kind"] == "unconfirmed" and e["station"] == "T1" for e in ov.snapshot().events)
+
+
+def test_a_bearing_off_the_track_two_others_hold_is_not_fused(stand_ins):
+    ov, st = stand_ins
+    st["T1"].observe = TARGET
+    assert _until(lambda: ov.snapshot().events and any(e["kind"] == "discovered" for e in ov.snapshot().events), 5.0)
+    target = next(e["target"] for e in ov.snapshot().events if e["kind"] == "discovered")
+    for sid in ("O", "T2"):  # cued, they found it and carry its id
+        st[sid].target, st[sid].observe = target, TARGET
+    assert _until(lambda: any({"O", "T1", "T2"} <= set(t.stations) for t in ov.snapshot().tracks), 8.0), \
+        "no three-station track"
+    st["T2"].offset = 0.02  # T2 slides onto something 20 mrad off
+    time.sleep(2.0)
+    snap = ov.snapshot()
+    track = max(snap.tracks, key=lambda t: len(t.stations))
+    assert "T2" not in track.stations
+    assert np.linalg.norm(track.position_enu - TARGET) < 1.0  # the others keep it where it is
+    assert any("not fused" in e.text and e.source == "T2" for e in snap.log)
+    assert _until(lambda: any(c.args.get("reject") for c in st["T2"].sent("mode")), 5.0)  # and T2 is sent to scan
