@@ -64,6 +64,9 @@ class WorkerOptions:
     # own while scanning; cloud texture confirms now and then at 5-8, a drone in view
     # scores well above; a cued search, which knows where to look, accepts less
     auto_track_score: float = 12.0
+    acquire_margin_px: float = 24.0  # a scan starts tracks only this far inside the frame and the sky
+    reject_s: float = 45.0  # a lock the overview rejected is not taken again for this long
+    reject_radius_rad: float = math.radians(2.0)  # ... within this angle (clouds drift slowly)
     cue_track_score: float = 6.0  # near a predicted position (a 2-D constraint)
     ray_cue_track_score: float = 9.0  # anywhere along another station's bearing (1-D: needs more)
     scan: ScanConfig | None = None
@@ -102,6 +105,7 @@ class StationWorker:
         self._pose_prev: np.ndarray | None = None
         self._shape: tuple[int, ...] | None = None
         self._mask: np.ndarray | None = None
+        self._rejected: list[tuple[np.ndarray, float]] = []  # (world direction, until) the overview rejected
         self._mask_pose: np.ndarray | None = None
         self._last_image: np.ndarray | None = None
         self._last_frame_id = -1
@@ -310,7 +314,7 @@ class StationWorker:
             return
         if not self._arrived(t):
             return
-        det = self._best_detection()
+        det = self._best_detection(interior=True)
         if det is not None and det.score >= self.options.auto_track_score:
             self._start_track(self._last_image, self._box_for(det), t)
             return
@@ -327,13 +331,49 @@ class StationWorker:
             return ScanConfig(half_width=min(math.pi, 0.5 * (hi - lo)), centre=0.5 * (hi + lo))
         return ScanConfig()
 
-    def _best_detection(self, near: np.ndarray | None = None, gate_px: float | None = None) -> Detection | None:
+    def _best_detection(self, near: np.ndarray | None = None, gate_px: float | None = None,
+                        interior: bool = False) -> Detection | None:
         dets = self._detections
         if near is not None and gate_px is not None:
             dets = [d for d in dets if math.hypot(d.u - near[0], d.v - near[1]) <= gate_px]
+        if interior:
+            dets = [d for d in dets if self._interior(d)]
+        if self._rejected:
+            dets = [d for d in dets if not self._is_rejected(d)]
         if not dets:
             return None
         return max(dets, key=lambda d: d.score)
+
+    def _reject_current(self) -> None:
+        """Remember where the current track points, so a scan does not lock onto it again."""
+        if self._track is None or self._track.state is TrackState.LOST:
+            return
+        _, d = kin.pixel_to_world_ray(self.geom, self.camera, *self._angles, np.array([self._track.u, self._track.v]))
+        self._rejected.append((np.asarray(d, float), self.clock() + self.options.reject_s))
+        _log.info("station %s: track #%d rejected by the overview", self.id, self._track_id)
+        self.tracker, self._track = None, None
+
+    def _is_rejected(self, det: Detection) -> bool:
+        now = self.clock()
+        self._rejected = [(d, until) for d, until in self._rejected if until > now]
+        if not self._rejected:
+            return False
+        _, d = kin.pixel_to_world_ray(self.geom, self.camera, *self._angles, np.array([det.u, det.v]))
+        return any(_angle_between(d, r) < self.options.reject_radius_rad for r, _ in self._rejected)
+
+    def _interior(self, det: Detection) -> bool:
+        """Well inside the frame and the sky: what a scan may lock onto unprompted. The
+        frame's edges (a partial background) and the skyline (trees, roofs, their shimmer)
+        are where false alarms gather; a real target there is caught by the next stare."""
+        m = self.options.acquire_margin_px
+        mask = self._mask
+        h, w = self._shape or (0, 0)
+        if not (m <= det.u < w - m and m <= det.v < h - m):
+            return False
+        if mask is None:
+            return True
+        u, v, k = int(det.u), int(det.v), int(m)
+        return bool(mask[v - k, u] and mask[v + k, u] and mask[v, u - k] and mask[v, u + k])
 
     def _box_for(self, det: Detection) -> tuple[float, float, float, float]:
         x, y, w, h = det.box
@@ -514,6 +554,8 @@ class StationWorker:
                     raise OlsError("mode track: nothing to track (select a box or wait for a detection)")
                 self._start_track(self._last_image, self._box_for(det), self._last_t)
                 return {"track_id": self._track_id}
+            if a.get("reject"):
+                self._reject_current()
             self._resume_mode = None
             self._set_mode(mode)
             return {"mode": self.mode}
@@ -568,6 +610,8 @@ class StationWorker:
             self._scan = []  # restart the pattern from its first stare
         if mode != "track" and old == "track":
             self.servo.reset()
+            if mode in ("scan", "idle"):  # searching again: the old track no longer reports
+                self.tracker, self._track = None, None
         if mode in ("scan", "idle", "halted", "manual") and mode != old:
             self._goal = None
 
