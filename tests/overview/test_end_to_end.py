@@ -1,7 +1,15 @@
 """The whole system headless on the default scenario: one worker process per station on
-the simulated world, real ZeroMQ links, the overview back end fusing. The drone's track
-must lie within the precision the engine predicts for the geometry, with honest
-covariance. Slow (about two minutes of simulated = wall time); one run serves all checks."""
+the simulated world, real ZeroMQ links, the overview back end fusing and recording.
+
+The operator points the overview station at the drone and drags a box on it (the
+console's goto + select); the back end hands the target to the other stations along
+its bearing, and the fused track must lie within the precision the engine predicts for
+the geometry, with honest covariance. Then a worker is killed mid-run: the back end
+marks it lost within 2 s and keeps tracking with the others; restarted, it rejoins, and
+the recording holds every observation the stations numbered (no gap in any session).
+Slow (about two and a half minutes, simulated = wall time); one run serves all checks.
+"""
+import math
 import os
 import time
 from pathlib import Path
@@ -11,60 +19,120 @@ import pytest
 
 from ols_app.commands.simrun import build_report, write_report
 from ols_app.commands.simstack import SimStack
+from ols_app.engine import geodesy
+from ols_app.engine import kinematics as kin
+from ols_app.overview.recording import read_recording
 from ols_app.sim.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
-# Opt-in for now (OLS_E2E=1): the run is real time on the machine's two cores, and whether a
-# station's scan catches the drone, and whether a cue along a bearing locks on the drone
-# rather than cloud texture near that bearing, still depends on the load. See the README's
-# "Known limitations".
+# Opt-in for now (OLS_E2E=1): the selected drone is not yet held reliably by the overview
+# station's tracker while it servoes (it can slide onto cloud texture within seconds), and
+# with two stations such a lock cannot be told from the truth. See the README's "Known
+# limitations".
 pytestmark = pytest.mark.skipif(os.environ.get("OLS_E2E") != "1",
                                 reason="end-to-end run on the simulated deployment: set OLS_E2E=1")
 SCENARIO = ROOT / "resources" / "scenarios" / "default.toml"
-MAX_WAIT_S = 150.0  # for a track two stations see
 # T3 stands 1.5-1.9 km from the drone's loop, where the drone is at the limit of what its
 # 7 mm lens can see; the run uses the three stations that cover it, which also keeps the
 # test within the 2 cores a CI machine has
 STATIONS = ["O", "T1", "T2"]
-TRACK_S = 25.0  # then this long of fused track
+HANDOFF_WAIT_S = 90.0  # for a track two stations see, after the selection
+TRACK_S = 25.0  # then this long of fused track is measured
+
+
+def _wait(pred, timeout: float, step: float = 0.1):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        got = pred()
+        if got:
+            return got
+        time.sleep(step)
+    return None
+
+
+def _select_drone(stack, sc, station: str) -> str:
+    """What the operator does: slew the station at the drone, drag a box round it."""
+    ov = stack.overview
+    geom = stack.deployment.station(station).geometry
+    eye = ov.snapshot().stations[station].position_enu
+    pos, _ = sc.targets[0].state(stack.clock() + 1.5 - sc.start_utc)  # where it will be after the slew
+    az, el, _ = (float(x) for x in geodesy.enu_to_aer(pos - eye))
+    ov.goto(station, float(az), float(el))
+
+    def settled():
+        st = ov.snapshot().stations[station].status
+        return st is not None and st.mode == "manual" and abs(st.el - el) < 3e-3 and \
+            abs(((st.az - az + math.pi) % (2 * math.pi)) - math.pi) < 3e-3
+    assert _wait(settled, 15.0), "the station did not slew to the drone"
+    time.sleep(0.6)  # a status from after the slew
+    st = ov.snapshot().stations[station].status
+    cam = stack.deployment.station(station).camera
+    pos, _ = sc.targets[0].state(stack.clock() - sc.start_utc)
+    u, v = kin.world_to_pixel(geom, cam, st.pan, st.tilt, pos)
+    assert 40 < u < cam.width - 40 and 40 < v < cam.height - 40, (u, v)
+    return ov.select(station, (u - 16, v - 16, 32, 32))
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     logs = tmp_path_factory.mktemp("e2e_logs")
+    rec = tmp_path_factory.mktemp("e2e_rec")
     sc = load_scenario(SCENARIO)
-    stack = SimStack(sc, scale=1.0, fps=8.0, log_dir=logs, stations=STATIONS)
+    stack = SimStack(sc, scale=1.0, fps=8.0, log_dir=logs, stations=STATIONS, record_dir=rec, start_offset_s=20.0)
+    out: dict = {"logs": logs, "rec": rec}
     with stack:
+        ov = stack.overview
         t0 = stack.clock()
-        fixed_at = None
-        while stack.clock() - t0 < MAX_WAIT_S + TRACK_S:
-            snap = stack.overview.snapshot()
-            if fixed_at is None and any(len(t.stations) >= 2 and t.status == "confirmed" for t in snap.tracks):
-                fixed_at = stack.clock()
-            if fixed_at is not None and stack.clock() - fixed_at >= TRACK_S:
-                break
-            if fixed_at is None and stack.clock() - t0 > MAX_WAIT_S:
-                break
-            time.sleep(0.5)
-        report = build_report(stack, sc, t0, stack.clock())
-        report["fixed_after_s"] = None if fixed_at is None else fixed_at - t0
-    write_report(report, stack, logs)  # report.md, plots and CSVs beside the workers' logs
-    return report, logs
+        out["target"] = _select_drone(stack, sc, "O")
+        t_sel = stack.clock()
+
+        def fused():
+            return [t for t in ov.snapshot().tracks if len(t.stations) >= 2 and t.status == "confirmed"]
+        got = _wait(fused, HANDOFF_WAIT_S, 0.5)
+        out["fixed_after_s"] = None if not got else stack.clock() - t_sel
+        if got:
+            time.sleep(TRACK_S)
+        out["report"] = build_report(stack, sc, t0, stack.clock())
+        write_report(out["report"], stack, logs)  # report.md, plots and CSVs beside the workers' logs
+        if not got:
+            return out
+
+        # reliability: a worker killed mid-run, one of a track's three stations if it gets
+        # three (then two keep triangulating), else the cued one
+        three = _wait(lambda: [t for t in fused() if len(t.stations) >= 3], 40.0, 0.5)
+        track = (three or fused() or got)[0]
+        killed = next(s for s in sorted(track.stations, reverse=True) if s != "O")
+        out["killed"], out["three"] = killed, bool(three)
+        before = {t.id: t.t for t in ov.snapshot().tracks}
+        t_kill = time.monotonic()
+        stack.kill_worker(killed)
+        lost = _wait(lambda: ov.snapshot().stations[killed].link == "lost", 5.0, 0.05)
+        out["lost_after_s"] = time.monotonic() - t_kill if lost else None
+        time.sleep(6.0)
+        snap = ov.snapshot()
+        out["after_kill"] = [(t.id, t.t, t.stations, t.position_enu.copy(), t.sigma_m) for t in snap.tracks]
+        out["before_kill"] = before
+        stack.start_worker(killed)
+        out["rejoined"] = _wait(lambda: ov.snapshot().stations[killed].link == "up", 30.0, 0.2) is not None
+        time.sleep(3.0)
+        out["missing"] = {sid: v.missing for sid, v in ov.snapshot().stations.items()}
+        out["counted"] = {sid: v.observations for sid, v in ov.snapshot().stations.items()}
+    out["sc"] = sc
+    return out
 
 
-def test_the_drone_is_found_and_handed_off(run):
-    report, logs = run
-    assert report["fixed_after_s"] is not None, f"no two-station track within {MAX_WAIT_S} s; logs in {logs}"
-    assert len(report["handoffs"]) >= 1  # the finder cued the others
+def test_the_drone_is_selected_and_handed_off(run):
+    report = run["report"]
+    assert run["fixed_after_s"] is not None, f"no two-station track within {HANDOFF_WAIT_S} s; logs in {run['logs']}"
+    cued = {h["station"] for h in report["handoffs"] if h["target"] == run["target"]}
+    assert cued & {"T1", "T2"}, report["handoffs"]  # the back end cued the others
     seeing = [sid for sid, s in report["stations"].items() if s["observations"] > 0]
     assert len(seeing) >= 2
-    assert all(s["link"] == "up" for s in report["stations"].values())
 
 
 def test_track_within_predicted_precision_with_honest_covariance(run):
-    report, logs = run
-    d = report["targets"]["drone1"]
-    assert d["matched_track"] is not None, f"logs in {logs}"
+    d = run["report"]["targets"]["drone1"]
+    assert d["matched_track"] is not None, f"logs in {run['logs']}"
     predicted = d["predicted_sigma_median_m"]
     # the engine's Cramer-Rao figure for the stations that saw it, with the deployment's
     # angular budget (tracker pixels, PTU steps, heading, level): a few tenths of a metre
@@ -77,3 +145,37 @@ def test_track_within_predicted_precision_with_honest_covariance(run):
     assert d["nees_mean"] <= 2.0 * 3.0, d
     assert d["nees_within_95"] >= 0.8, d
     assert d["reported_sigma_median_m"] < 3.0 * predicted
+
+
+def test_a_killed_worker_is_lost_within_2_s_and_the_others_keep_tracking(run):
+    assert run.get("lost_after_s") is not None, "the killed station was never marked lost"
+    assert run["lost_after_s"] <= 2.0
+    sc, killed = run["sc"], run["killed"]
+    fresh = [tr for tr in run["after_kill"] if tr[0] in run["before_kill"] and tr[1] > run["before_kill"][tr[0]] + 4.0]
+    assert fresh, "no track kept being updated after the kill"
+    tid, t, stations, pos, sigma = fresh[0]
+    assert killed not in stations and stations
+    if run["three"]:  # two stations still triangulate: the track stays on the drone
+        assert len(stations) >= 2
+        truth, _ = sc.targets[0].state(t - sc.start_utc)
+        assert np.linalg.norm(pos - truth) < 4.0 * max(sigma, 0.3)
+
+
+def test_the_restarted_worker_rejoins_and_the_recording_misses_nothing(run):
+    assert run.get("rejoined"), "the restarted worker did not rejoin"
+    assert all(not m for m in run["missing"].values()), run["missing"]
+    files = sorted(Path(run["rec"]).glob("*.mcap"))
+    assert files
+    seqs: dict[tuple[str, str], list[int]] = {}
+    sessions: dict[str, set[str]] = {}
+    for f in files:
+        for topic, _t, msg in read_recording(f):
+            if topic.endswith("/observations"):
+                seqs.setdefault((msg["station"], msg["session"]), []).append(int(msg["seq"]))
+            elif topic.endswith("/status"):
+                sessions.setdefault(msg["station"], set()).add(msg["session"])
+    assert len(sessions[run["killed"]]) == 2, sessions  # before the kill and after the restart
+    for key, s in seqs.items():
+        assert sorted(s) == list(range(1, max(s) + 1)), f"{key}: gaps in the recorded observations"
+    for sid in STATIONS:  # and everything the back end handled was recorded
+        assert sum(len(v) for k, v in seqs.items() if k[0] == sid) == run["counted"][sid]
