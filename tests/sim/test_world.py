@@ -60,7 +60,10 @@ def test_the_camera_sees_what_the_ptu_really_points_at(world):
     ptu = open_ptu(st.device_uris()["ptu"], clock=world.clock)
     try:
         ptu.move_to(a.pan, a.tilt, wait=True, timeout=30)
+        t_done = world.clock()
         frame = st.camera.read(timeout=5.0)
+        while frame.t_exposure <= t_done:  # a frame exposed before the move ended may be queued
+            frame = st.camera.read(timeout=5.0)
     finally:
         ptu.close()
     truth = st.last_frame
