@@ -201,8 +201,9 @@ class StationWorker:
         return self._mask
 
     def _start_track(self, image: np.ndarray, box, t: float, target: str | None = None) -> None:
-        self.tracker = LongTermTracker()
-        self._track = self.tracker.init(image, box)
+        tracker = LongTermTracker()
+        first = tracker.init(image, box)  # a bad box raises here, leaving the old state as it was
+        self.tracker, self._track = tracker, first
         self._track_id += 1
         self._target = target
         self._lost_since = None
