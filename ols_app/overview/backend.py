@@ -24,7 +24,7 @@ import numpy as np
 from ols_app.config.deployment import Deployment
 from ols_app.engine import geodesy
 from ols_app.engine import kinematics as kin
-from ols_app.engine.fusion import Bearing, Fuser
+from ols_app.engine.fusion import Bearing, Fuser, FusionConfig
 from ols_app.engine.precision import point_covariance
 from ols_app.errors import OlsError
 from ols_app.link.errors import LinkError
@@ -75,7 +75,10 @@ class Overview:
         if not self.stations_cfg:
             raise OlsError(f"overview: deployment {deployment.name!r} lists no station with an address")
         eyes = {sid: kin.camera_pose(st.geometry, 0.0, 0.0)[:3, 3] for sid, st in self.stations_cfg.items()}
-        self.fuser = Fuser(eyes)
+        # fusing on arrival, the other stations' newest bearings are up to a frame old: at
+        # the field's 5-10 frames/s that is more than the default 0.1 s of extrapolation,
+        # and an epoch short of a station cannot vote a drifting third ray out
+        self.fuser = Fuser(eyes, FusionConfig(max_extrapolation=0.2))
         self.tasker = Tasker(self, auto_cue=auto_cue)
         self._clients: dict[str, StationClient] = {}
         self._views: dict[str, StationView] = {
@@ -411,7 +414,7 @@ class Overview:
         r = float(np.linalg.norm(v))
         d = np.asarray(geodesy.aer_to_enu(obs.az, obs.el, 1.0), float)
         miss = math.acos(max(-1.0, min(1.0, float(d @ v) / r)))
-        allowed = 6.0 * math.hypot(obs.sigma_rad, track.sigma_m / r) + 2e-3
+        allowed = 5.0 * math.hypot(obs.sigma_rad, track.sigma_m / r) + 1e-3  # + a frame's motion
         if miss <= allowed:
             self._inconsistent.pop(sid, None)
             return True

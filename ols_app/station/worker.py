@@ -200,9 +200,21 @@ class StationWorker:
             self._mask_pose = pose
         return self._mask
 
-    def _start_track(self, image: np.ndarray, box, t: float, target: str | None = None) -> None:
-        tracker = LongTermTracker()
-        first = tracker.init(image, box)  # a bad box raises here, leaving the old state as it was
+    def _start_track(self, image: np.ndarray, box, t: float, target: str | None = None,
+                     loose: bool = False) -> None:
+        """Track what ``box`` holds. ``loose``: an operator's box, centred on the target but
+        maybe several times its size: a small target is looked for in the box's central
+        half first (cloud edges elsewhere in the box can outshine a 2 px drone)."""
+        tracker, first = None, None
+        x, y, w, h = (float(b) for b in box)
+        if loose and max(w, h) > 2 * self.options.track_box_min_px:
+            inner = LongTermTracker()
+            got = inner.init(image, (x + w / 4, y + h / 4, w / 2, h / 2))
+            if inner.point_mode:
+                tracker, first = inner, got
+        if tracker is None:
+            tracker = LongTermTracker()
+            first = tracker.init(image, box)  # a bad box raises here, leaving the old state as it was
         self.tracker, self._track = tracker, first
         self._track_id += 1
         self._target = target
@@ -586,7 +598,7 @@ class StationWorker:
             if self._last_image is None:
                 raise OlsError("select: no frame yet")
             box = tuple(float(x) for x in a["box"])
-            self._start_track(self._last_image, box, self._last_t, target=a.get("target"))
+            self._start_track(self._last_image, box, self._last_t, target=a.get("target"), loose=True)
             app = self.tracker.appearance()
             return {"track_id": self._track_id, "appearance": app.to_bytes(), "az": None}
         if cmd.action == "zoom":

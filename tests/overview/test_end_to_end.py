@@ -108,9 +108,12 @@ def run(tmp_path_factory):
         stack.kill_worker(killed)
         lost = _wait(lambda: ov.snapshot().stations[killed].link == "lost", 5.0, 0.05)
         out["lost_after_s"] = time.monotonic() - t_kill if lost else None
-        time.sleep(6.0)
-        snap = ov.snapshot()
-        out["after_kill"] = [(t.id, t.t, t.stations, t.position_enu.copy(), t.sigma_m) for t in snap.tracks]
+        time.sleep(1.0)
+        samples = []  # one fusion step may lack a station (frames are not simultaneous): sample a while
+        for _ in range(25):
+            samples += [(t.id, t.t, t.stations, t.position_enu.copy(), t.sigma_m) for t in ov.snapshot().tracks]
+            time.sleep(0.2)
+        out["after_kill"] = samples
         out["before_kill"] = before
         stack.start_worker(killed)
         out["rejoined"] = _wait(lambda: ov.snapshot().stations[killed].link == "up", 30.0, 0.2) is not None
@@ -151,14 +154,18 @@ def test_a_killed_worker_is_lost_within_2_s_and_the_others_keep_tracking(run):
     assert run.get("lost_after_s") is not None, "the killed station was never marked lost"
     assert run["lost_after_s"] <= 2.0
     sc, killed = run["sc"], run["killed"]
-    fresh = [tr for tr in run["after_kill"] if tr[0] in run["before_kill"] and tr[1] > run["before_kill"][tr[0]] + 4.0]
-    assert fresh, "no track kept being updated after the kill"
-    tid, t, stations, pos, sigma = fresh[0]
+    kept = [s for s in run["after_kill"] if s[0] in run["before_kill"] and s[1] > run["before_kill"][s[0]]]
+    assert kept, "no track kept being updated after the kill"
+    tid = kept[0][0]
+    kept = [s for s in kept if s[0] == tid]
+    assert kept[-1][1] - kept[0][1] > 3.0  # updated all along
+    stations = set().union(*(s[2] for s in kept))
     assert killed not in stations and stations
     if run["three"]:  # two stations still triangulate: the track stays on the drone
-        assert len(stations) >= 2
-        truth, _ = sc.targets[0].state(t - sc.start_utc)
-        assert np.linalg.norm(pos - truth) < 4.0 * max(sigma, 0.3)
+        assert len(stations) >= 2, stations
+        for _, t, _, pos, sigma in kept:
+            truth, _ = sc.targets[0].state(t - sc.start_utc)
+            assert np.linalg.norm(pos - truth) < 4.0 * max(sigma, 0.3)
 
 
 def test_the_restarted_worker_rejoins_and_the_recording_misses_nothing(run):
