@@ -25,12 +25,9 @@ from ols_app.overview.recording import read_recording
 from ols_app.sim.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
-# Opt-in for now (OLS_E2E=1): the selected drone is not yet held reliably by the overview
-# station's tracker while it servoes (it can slide onto cloud texture within seconds), and
-# with two stations such a lock cannot be told from the truth. See the README's "Known
-# limitations".
-pytestmark = pytest.mark.skipif(os.environ.get("OLS_E2E") != "1",
-                                reason="end-to-end run on the simulated deployment: set OLS_E2E=1")
+# Runs by default (about 100 s); OLS_E2E=0 skips it on a machine that is busy otherwise:
+# the simulated world runs in real time on the machine's cores.
+pytestmark = pytest.mark.skipif(os.environ.get("OLS_E2E") == "0", reason="end-to-end run switched off (OLS_E2E=0)")
 SCENARIO = ROOT / "resources" / "scenarios" / "default.toml"
 # T3 stands 1.5-1.9 km from the drone's loop, where the drone is at the limit of what its
 # 7 mm lens can see; the run uses the three stations that cover it, which also keeps the
