@@ -8,6 +8,11 @@ threshold in DN, the clear sky a low one.
 - The mean is kept at full resolution (float32), an exponential running mean with a
   window of ``window_frames`` (``moving_window_frames`` while the pan-tilt unit turns:
   every resampling of the model blurs it a little, a short window keeps that blur small).
+- The residual (frame minus mean) loses its smooth part before it is filtered: the
+  median of the 5 x 5 blocks' (6 x 6 px) mean residual round each block, interpolated.
+  The mean lags behind a drifting cloud and the light's changes over areas far larger
+  than a target; what is left is a target's scale (and the significance is not spent on
+  a cloud's slow brightening).
 - The deviation is that of the FILTERED residual (a 3x3 binomial, the detector's matched
   filter for a small target), kept per cell of ``cell_px`` x ``cell_px`` pixels: the mean
   of the squared significance in a cell, winsorised at ``clip_sigma`` so that a target
@@ -26,6 +31,10 @@ threshold in DN, the clear sky a low one.
   and are not searched until they are ``min_age_frames`` old. Each warp blurs the mean a
   little (bilinear resampling): while the unit turns the prediction is the mean less
   kappa times its Laplacian, kappa fitted to every frame (the blur's half-variance).
+- Texture (:meth:`SkyBackground.textured`): whether the mean has structure round a
+  pixel (Laplacian over 8 x 8 px blocks, above its own noise) or the residual's deviation
+  there is well above the quiet sky's: a cloud, its edge, clutter. The detector trusts
+  candidates less there.
 - Hold: where the caller reports a target (``hold`` boxes), the mean learns at
   ``hold_factor`` of its rate, so that a slow target is not absorbed into its own
   background; where it reports a still target found in the background (``inpaint``), the
@@ -80,6 +89,9 @@ _SPATIAL_VAR_GAIN = 1.54
 # for white noise (the per-frame means are skewed, and each frame is part of the median
 # it is compared to); measured.
 _MEDIAN_OF_MEANS = 0.92
+_FLATTEN_PX = 6  # side of the blocks the residual's smooth part is taken over, px
+_TEXTURE_PX = 8  # side of the blocks the mean's texture is judged over, px
+_CLUTTER_VAR = 2.5  # a deviation (variance) this many times the quiet sky's: clutter
 #: How far from a pixel spatial_maps looks, px.
 SPATIAL_REACH = _QUAD_OFFSET + _QUAD // 2
 
@@ -188,6 +200,9 @@ class SkyBackground:
         self._warm: list[tuple[NDArray[Any], NDArray[np.float64] | None, list[PixelRange]]] = []
         self._mask_u8: NDArray[np.uint8] | None = None  # 1 on the sky, when given
         self._sky_cells: NDArray[np.float32] | None = None  # fraction of sky per cell
+        self._texture: NDArray[np.float32] | None = None  # |Laplacian| of the blocks' mean
+        self._mean_noise2 = 1.0  # the mean's noise variance per pixel, in units of the frame's
+        self._spread: NDArray[np.float32] | None = None  # the variance significance is against
 
     @property
     def cells(self) -> tuple[int, int]:
@@ -235,6 +250,7 @@ class SkyBackground:
         stack.sort(axis=0)
         lo, hi = stack[(n - 1) // 2].astype(np.float32), stack[n // 2].astype(np.float32)
         self.mean = (lo + hi) * np.float32(0.5)
+        self._mean_noise2 = math.pi / 2.0 / n  # a median's
         del stack
         age = cv2.resize(seen, (cw, ch), interpolation=cv2.INTER_AREA)
         self.age = cv2.erode(np.floor(age), np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE)
@@ -256,6 +272,7 @@ class SkyBackground:
                 mean_i = cv2.warpPerspective(self.mean, np.linalg.inv(t), (w, h), flags=cv2.INTER_LINEAR,
                                              borderMode=cv2.BORDER_REPLICATE)
                 cv2.subtract(f, mean_i, dst=self._r, dtype=cv2.CV_32F)
+            self._flatten(self._r)
             matched_filter(self._r, dst=self._rf)
             squares.append((cv2.multiply(self._rf, self._rf), t, ex))
         c2 = float(self.clip_sigma**2)
@@ -281,10 +298,10 @@ class SkyBackground:
             # half of them does not count
             base = np.maximum(np.median(np.stack(per_frame), axis=0) * np.float32(scale), self._floor)
         # a slow target present in every warm-up frame raises its few cells only: no cell
-        # starts above three times the median of the 5 x 5 cells round it (clouds raise
+        # starts above twice the median of the 5 x 5 cells round it (clouds raise
         # whole areas and keep theirs)
         local = cv2.medianBlur(base, 5)
-        base = np.minimum(base, np.float32(3.0) * local)
+        base = np.minimum(base, np.float32(2.0) * local)
         self.var = np.where(self.age >= n, base, np.float32(level)).astype(np.float32)
         np.maximum(self.var, self._floor, out=self.var)
         self._warm = []
@@ -391,6 +408,7 @@ class SkyBackground:
             if den > 0.0:
                 self.sharpen = min(max(-float(rs @ ls) / den, 0.0), 2.0)
                 cv2.scaleAdd(lap, self.sharpen, r, dst=r)
+        self._flatten(r)
         matched_filter(r, dst=rf)
         np.maximum(self.var, self._floor, out=self.var)
         if self.spread_cells == 0:
@@ -401,11 +419,28 @@ class SkyBackground:
             sky = np.where(self._sky_cells > 0.5, self.var, self._floor)
             spread = np.maximum(cv2.dilate(sky, self._spread_kernel, borderType=cv2.BORDER_REPLICATE), self.var)
         self._spread = spread
+        self._texture = None
         rows, cols = self.shape  # type: ignore[misc]
         cv2.multiply(rf, rf, dst=z2)
         cv2.multiply(z2, cv2.resize(np.float32(1.0) / spread, (cols, rows), interpolation=cv2.INTER_NEAREST),
                      dst=z2)
         return r, rf, z2
+
+    def _flatten(self, r: F32) -> None:
+        """Remove the residual's smooth part, in place: the median of the 5 x 5 blocks'
+        mean residual round each block (6 x 6 px), interpolated to the pixels. The mean
+        lags behind a drifting cloud (and the light changes) over areas far larger than
+        a target; a target, a few blocks at most, barely moves the median."""
+        rows, cols = r.shape
+        bh, bw = max(1, rows // _FLATTEN_PX), max(1, cols // _FLATTEN_PX)
+        if self._mask_u8 is None:
+            small = cv2.resize(r, (bw, bh), interpolation=cv2.INTER_AREA)
+        else:  # off the sky (the ground's texture, compression noise) counts as none
+            small = cv2.resize(cv2.multiply(r, self._mask_u8, dtype=cv2.CV_32F), (bw, bh),
+                               interpolation=cv2.INTER_AREA)
+        if min(bh, bw) >= 5:
+            small = cv2.medianBlur(small, 5)
+        cv2.subtract(r, cv2.resize(small, (cols, rows), interpolation=cv2.INTER_LINEAR), dst=r)
 
     def candidates(self, k_sigma: float) -> NDArray[np.uint8]:
         """uint8 mask (255) of the pixels whose significance exceeds k_sigma (after
@@ -455,7 +490,7 @@ class SkyBackground:
             cv2.accumulateWeighted(image, self.mean, alpha)
             for (c0, r0, c1, r1), old in zip(rois, saved_y):
                 a = self._expand(rate_cells, c0, r0, c1, r1)
-                self.mean[r0:r1, c0:c1] = old + a * self._r[r0:r1, c0:c1]
+                self.mean[r0:r1, c0:c1] = old + a * (image[r0:r1, c0:c1].astype(np.float32) - old)
         if hold:
             # a target's pixels learn at hold_factor of their rate
             rate_cells = self._young_rate(age, alpha) * np.float32(self.hold_factor)
@@ -463,6 +498,7 @@ class SkyBackground:
                 rate = self._expand(rate_cells, c0, r0, c1, r1)
                 self.mean[r0:r1, c0:c1] = old + rate * (image[r0:r1, c0:c1].astype(np.float32) - old)
 
+        self._mean_noise2 = (1.0 - alpha) ** 2 * self._mean_noise2 + alpha * alpha
         for c0, r0, c1, r1, sign in inpaint:
             self._inpaint(c0, r0, c1, r1, sign)
 
@@ -503,6 +539,12 @@ class SkyBackground:
             self.var = self.var * (np.float32(1.0) - a_v) + a_v * est
         np.add(age, np.float32(1.0), out=age)
         self.frames += 1
+
+    def inpaint(self, c0: int, r0: int, c1: int, r1: int, sign: float) -> None:
+        """Redraw the mean inside the pixel range (c0, r0, c1, r1, end exclusive) from a
+        plane fitted round it (sign: +1 a bright thing was there, -1 a dark one)."""
+        self._inpaint(int(c0), int(r0), int(c1), int(r1), float(sign))
+        self._texture = None
 
     def _inpaint(self, c0: int, r0: int, c1: int, r1: int, sign: float, ring: int = 2) -> None:
         """The mean inside the pixel range redrawn as a plane fitted to a ring round it.
@@ -592,6 +634,36 @@ class SkyBackground:
         assert self.age is not None
         return float(self.age[self._cell(u, v)])
 
+    def textured(self, u: float, v: float, factor: float = 0.5) -> bool:
+        """True when the mean has structure round pixel (u, v) (a cloud, its edge, the
+        horizon), or the residual's deviation there (spread over the cells round it) is
+        well above the quiet quarter of the sky's; or the largest absolute Laplacian of
+        the mean over 8 x 8 px blocks, in the
+        3 x 3 blocks round it, exceeds ``factor`` times the pixel noise there plus 3.5
+        times the Laplacian's deviation from the mean's own noise (larger just after the
+        start, a median of a few frames, and while the unit turns, a shorter window).
+        Clear sky is smooth over blocks; a target's faint trace in the mean is well under
+        the noise."""
+        assert self.mean is not None and self.shape is not None
+        rows, cols = self.shape
+        if self._texture is None:
+            bh, bw = max(1, rows // _TEXTURE_PX), max(1, cols // _TEXTURE_PX)
+            small = cv2.resize(self.mean, (bw, bh), interpolation=cv2.INTER_AREA)
+            lap = np.abs(cv2.Laplacian(small, cv2.CV_32F, ksize=1, borderType=cv2.BORDER_REPLICATE))
+            self._texture = lap
+            assert self.var is not None
+            self._quiet_var = float(np.percentile(self.var[::4, ::4], 25.0))
+        spread = self.var if self._spread is None else self._spread
+        if spread[self._cell(u, v)] > _CLUTTER_VAR * self._quiet_var:
+            return True  # clutter: the residual round it varies well beyond the quiet sky's
+        bh, bw = self._texture.shape
+        iu = min(max(int(u * bw / cols), 0), bw - 1)
+        iv = min(max(int(v * bh / rows), 0), bh - 1)
+        win = self._texture[max(iv - 1, 0):iv + 2, max(iu - 1, 0):iu + 2]
+        # a block's mean has 1/64 of a pixel's noise variance, the 5-point Laplacian 20 times that
+        lap_sigma = math.sqrt(20.0 * self._mean_noise2) / _TEXTURE_PX
+        return bool(float(win.max()) > (factor + 3.5 * lap_sigma) * self.pixel_sigma(u, v))
+
     def filtered_sigma(self, u: float, v: float) -> float:
         """Deviation (DN) of the filtered residual at pixel (u, v) (its cell's own)."""
         assert self.var is not None
@@ -600,7 +672,9 @@ class SkyBackground:
     def spread_sigma(self, u: float, v: float) -> float:
         """Filtered-residual deviation (DN) at (u, v) spread over the neighbouring cells:
         what the significance is measured against."""
-        return math.sqrt(float(self._spread[self._cell(u, v)]))
+        spread = self.var if self._spread is None else self._spread
+        assert spread is not None
+        return math.sqrt(float(spread[self._cell(u, v)]))
 
     def pixel_sigma(self, u: float, v: float) -> float:
         """Per-pixel deviation (DN) of the residual at (u, v), assuming white noise."""

@@ -14,8 +14,14 @@ Two detectors share one measurement:
   frame itself (not a hole the mean remembers: a ghost, or the mean lagging behind a
   drifting cloud). It is confirmed when seen in M of N consecutive frames within a small
   gate (position + velocity: noise, single-frame spikes and flicker are not), and only
-  once it has moved steadily against the background, or sits still and is strong; not
-  while it moves with most other candidates (the clouds, with the wind).
+  once it has moved steadily against the background, or sits still and is strong. On
+  clear sky (the background round it smooth and quiet,
+  :meth:`~ols_app.engine.vision.background.SkyBackground.textured`) a short straight-line
+  fit suffices (five positions) and the background neither learns its mean nor its
+  deviation under it before it is confirmed, so a target found late does not raise its
+  own threshold; over clouds a longer fit at a higher rate is needed (ten positions for a
+  diffuse blob: the centroid of a cloud feature wanders), and not while it moves with most
+  other candidates there (the clouds, with the wind).
 
 Measurement of a candidate (the component of pixels above threshold): the sub-pixel
 centroid is a Gaussian-windowed centroid of the residual, iterated (unbiased for a
@@ -46,6 +52,11 @@ F32 = NDArray[np.float32]
 
 _GROUP_SHIFT = 4  # candidate pixels are grouped in 16 x 16 cells before labelling
 _MAX_CANDIDATE_PIXELS = 60000  # more above threshold than this: the model does not fit the frame
+# over clouds a candidate must move this much faster than on clear sky (cloud features
+# drift), over this many positions (the centroid of a diffuse cloud feature wanders)
+_CLUTTER_RATE = 1.5
+_CLUTTER_POINTS = 10  # (diffuse blobs; a compact one, up to _COMPACT_PX across, six)
+_COMPACT_PX = 5.0
 _WARMUP_STRIDE = 1  # the spatial detector runs on every n-th warm-up frame
 
 
@@ -85,10 +96,13 @@ class DetectorConfig:
       ``move_rate_px`` per frame, significantly, and ``move_px`` in all) is only confirmed
       once it scores ``static_k_sigma``, over twice ``confirm_m`` hits, sitting still (under
       half ``move_rate_px``) where the background is at least ``window_frames`` old (then
-      the background under it is redrawn and held one window): cloud features the mean
-      lags behind sit still, targets rarely do. When ``wind_tracks`` or more candidates have a velocity and most
-      of them move alike, their median is the clouds' drift; a candidate moving with it is
-      not confirmed.
+      the background under it is redrawn and held one window; not while the unit turns,
+      when clutter the resampled mean blurs sits still as well): cloud features the mean
+      lags behind sit still, targets rarely do. On clear sky five positions suffice (a speed
+      four times its uncertainty) and half ``move_px``; over clouds 1.5 times ``move_rate_px`` (over ten positions for a
+      blob wider than 5 px). When ``wind_tracks`` or more candidates over clouds have a
+      velocity and most of them move alike, their median is the clouds' drift; a
+      candidate moving with it is not confirmed.
     - ``min_sigma_dn``: floor of the per-pixel deviation (None: 1 DN for uint8, 16 for
       uint16), for compressed video that looks noiseless.
     - ``hold_factor``: rate at which the background learns under a confirmed target
@@ -474,12 +488,15 @@ class _Track:
     best: float = 0.0  # highest score so far
     path: deque = field(default_factory=lambda: deque(maxlen=16))  # (frame, u, v) of its hits
     cloudlike: bool = False  # moves with the other candidates (the wind)
+    textured: bool = False  # the background round it has structure (this frame)
+    cluttered: bool = False  # it has had structure round it in some frame
+    size: float = 3.0  # size_px of its last detection
 
-    def fit(self) -> tuple[NDArray[np.float64], float, float] | None:
+    def fit(self, min_points: int = 6) -> tuple[NDArray[np.float64], float, float] | None:
         """Straight-line fit to its last positions (ego-motion compensated): velocity
         (px/frame), the velocity's 1-sigma (px/frame) and the span (frames); None with
-        fewer than six."""
-        if len(self.path) < 6:
+        fewer than min_points."""
+        if len(self.path) < max(min_points, 3):
             return None
         p = np.array(self.path)
         t = p[:, 0] - p[:, 0].mean()
@@ -500,17 +517,18 @@ class _Track:
         speed = float(np.hypot(*vel))
         return speed < max_rate or speed < 3.0 * sv
 
-    def moving(self, min_px: float, min_rate: float) -> bool:
+    def moving(self, min_px: float, min_rate: float, min_points: int = 6, n_sigma: float = 3.0) -> bool:
         """True when it has moved against the background, far enough, fast enough and
         steadily: a straight-line fit to its last positions gives a speed of at least
-        min_rate px/frame, three times its own uncertainty, carrying it min_px over the
-        fit's span (the centroid of a cloud feature wanders, a target travels)."""
-        got = self.fit()
+        min_rate px/frame, n_sigma times its own uncertainty, carrying it min_px over the
+        fit's span (the centroid of a cloud feature wanders, a target travels); at least
+        min_points positions."""
+        got = self.fit(min_points)
         if got is None:
             return False
         vel, sv, span = got
         speed = float(np.hypot(*vel))
-        return speed >= min_rate and speed >= 3.0 * sv and speed * span >= min_px
+        return speed >= min_rate and speed >= n_sigma * sv and speed * span >= min_px
 
 
 class SkyDetector:
@@ -584,7 +602,11 @@ class SkyDetector:
         rows, cols = gray.shape
         hold, exclude, inpaint = [], [], []
         for t in self._tracks:
-            if not (t.confirmed or not bg.ready):
+            # candidates on clear sky (seen or coasting) are left out of the deviation too:
+            # there nothing but a target (or noise, whose track ends in a frame or two) is
+            # seen, and a target not yet confirmed, or missed in a frame, must not raise
+            # its own threshold
+            if not (t.confirmed or not bg.ready or not t.textured):
                 continue
             if t.det is not None:
                 x, y, w, hh = t.det.box
@@ -599,15 +621,45 @@ class SkyDetector:
                 t.holding = False
             elif t.hold_left > 0:
                 t.hold_left -= 1
-            if t.confirmed and t.holding:
+            # the mean does not learn a target on clear sky before it is confirmed either
+            # (nor does its trail then look like structure), unless it sits still against
+            # the background (clutter the mean has not caught up with yet)
+            if (t.confirmed and t.holding) or (not t.confirmed and bg.ready and not t.textured
+                                               and not t.still(cfg.move_rate_px / 2.0)):
                 hold.append(px)
             if t.inpaint:
                 sign = 1.0 if t.det is None or t.det.contrast >= 0.0 else -1.0
                 inpaint.append((*px, sign))
                 t.inpaint = False
+        was_ready = bg.ready
         bg.update(gray, hold, exclude, inpaint)
+        if bg.ready and not was_ready:
+            self._clean_start()
         self.frames += 1
         return confirmed
+
+    def _clean_start(self) -> None:
+        """The model has just started from the warm-up frames' median: a slow target
+        seen in most of them is in it. Where the spatial detector followed a blob through
+        the warm-up on clear sky, the new mean is redrawn from round the blob's path."""
+        bg = self.background
+        assert bg.shape is not None
+        for t in self._tracks:
+            # the blobs of the last warm-up frame, and those followed through it (a slow
+            # target spends most of the warm-up on the same few pixels)
+            if (t.det is None and t.hits < self.config.confirm_m) or not t.path or bg.textured(t.u, t.v):
+                continue
+            us = [u for _, u, _ in t.path]
+            vs = [v for _, _, v in t.path]
+            w, hh = t.extent
+            x0, x1 = min(us) - w / 2.0 - 4.0, max(us) + w / 2.0 + 4.0
+            y0, y1 = min(vs) - hh / 2.0 - 4.0, max(vs) + hh / 2.0 + 4.0
+            if x1 - x0 > 3.0 * self.config.max_size_px or y1 - y0 > 3.0 * self.config.max_size_px:
+                continue
+            px = box_pixels((x0, y0, x1 - x0, y1 - y0), bg.shape)
+            if px is not None:
+                sign = 1.0 if t.det is None or t.det.contrast >= 0.0 else -1.0
+                bg.inpaint(*px, sign)
 
     # -- candidates
     def _temporal(self, image: NDArray[Any], r: F32, rf: F32, z2: F32,
@@ -670,6 +722,11 @@ class SkyDetector:
                     t.path = deque(((f, float(x), float(y)) for (f, _, _), (x, y) in zip(t.path, pts)),
                                    maxlen=t.path.maxlen)
 
+    def _textured(self, t: _Track) -> bool:
+        """True when the background round the track has structure (a cloud, an edge)."""
+        bg = self.background
+        return bg.mean is not None and bg.ready and bg.textured(t.u, t.v)
+
     def _associate(self, dets: list[Detection], temporal: bool) -> list[Detection]:
         cfg = self.config
         tracks = self._tracks
@@ -677,7 +734,9 @@ class SkyDetector:
         if tracks and dets:
             pu = np.array([t.u + t.vu for t in tracks])
             pv = np.array([t.v + t.vv for t in tracks])
-            gate = np.array([cfg.gate_px + (cfg.max_speed_px if t.hits < 2 else 0.0) for t in tracks])
+            # a coasting track's prediction grows less certain
+            gate = np.array([cfg.gate_px + (cfg.max_speed_px if t.hits < 2 else 0.25 * min(t.misses, 8))
+                             for t in tracks])
             du = np.array([d.u for d in dets])[None, :] - pu[:, None]
             dv = np.array([d.v for d in dets])[None, :] - pv[:, None]
             dist = np.hypot(du, dv)
@@ -714,6 +773,7 @@ class SkyDetector:
             t.temporal = t.temporal or temporal
             t.det = d
             t.extent = (d.box[2], d.box[3])
+            t.size = d.size_px
             t.best = max(t.best, d.score)
             t.path.append((self.frames, d.u, d.v))
         for i, t in enumerate(tracks):
@@ -727,13 +787,20 @@ class SkyDetector:
         for b, d in enumerate(dets):
             if b not in matched_d:
                 t = _Track(d.u, d.v, det=d, temporal=temporal, extent=(d.box[2], d.box[3]),
-                           u0=d.u, v0=d.v, age=0, best=d.score)
+                           u0=d.u, v0=d.v, age=0, best=d.score, size=d.size_px)
                 t.path.append((self.frames, d.u, d.v))
                 t.history.append(1)
                 tracks.append(t)
         # Clouds drift with the wind: when several candidates move alike (the median of
         # their velocities, not still), those moving with them are clouds, not targets.
-        fits = [(t, t.fit()) for t in tracks]
+        # Only a candidate on a textured background (a cloud, its edge) can be a cloud
+        # feature: one on clear sky is never taken for the wind, however it moves (several
+        # targets flying alike, or all moving with the pan-tilt unit, do not make a wind).
+        for t in tracks:
+            t.textured = temporal and self._textured(t)
+            # once seen over structure, always (the judgement flickers at a cloud's edge)
+            t.cluttered = t.cluttered or t.textured
+        fits = [(t, t.fit() if t.textured else None) for t in tracks]
         good = [f for _, f in fits if f is not None]
         wind = None
         if len(good) >= cfg.wind_tracks:
@@ -754,11 +821,17 @@ class SkyDetector:
             t.age += 1
             while len(t.history) > n:
                 t.history.popleft()
-            if t.confirmed and t.cloudlike:
-                t.confirmed = False  # it moves with the clouds
+            # on clear sky nothing but noise makes candidates, and noise is not seen M of N
+            # times along a track: M of N confirms; over structure (clouds) the candidate
+            # must also have moved against it, faster than the slow drift of cloud features
             if (not t.confirmed and t.temporal and not t.cloudlike and sum(t.history) >= cfg.confirm_m
-                    and (t.moving(cfg.move_px, cfg.move_rate_px)
+                    and ((not t.cluttered and t.det is not None
+                          and t.moving(cfg.move_px / 2.0, cfg.move_rate_px, min_points=5, n_sigma=4.0))
+                         or (t.cluttered and t.moving(
+                             cfg.move_px, cfg.move_rate_px * _CLUTTER_RATE,
+                             min_points=6 if t.size <= _COMPACT_PX else _CLUTTER_POINTS))
                          or (t.best >= cfg.static_k_sigma and t.hits >= 2 * cfg.confirm_m
+                             and not self.background.moving
                              and t.still(cfg.move_rate_px / 2.0)
                              and self.background.age_at(t.u, t.v) >= cfg.window_frames))):
                 t.confirmed = True

@@ -119,7 +119,11 @@ def test_a_held_target_is_not_absorbed():
         paint = [(*box, -1.0)] if k == 12 else []
         bg.update(f, hold=[box] if k >= 12 else [], exclude=[box], inpaint=paint)
     assert rf_peak[3] < -15.0  # redrawn: the target stands out
-    assert rf_peak[-1] < 0.8 * rf_peak[3]  # and is still there 55 frames later
+    # and is still there 55 frames later: the held mean learns at hold_factor (0.1) of the
+    # window's rate, so it has faded by 1 - (1 - 0.1 / 30)^55 (17 %); a few % more for the
+    # residual's smooth part, taken out over blocks the target shares
+    fade = 1.0 - (1.0 - 0.1 / 30.0) ** (len(rf_peak) - 4)
+    assert rf_peak[-1] < (1.0 - fade - 0.06) * rf_peak[3]
     # the free model keeps the target in its mean: nothing to see
     assert float(free[-1][1][118:123, 158:163].min()) > -6.0
     assert len(held) == len(free)
@@ -156,3 +160,18 @@ def test_stream_changes_and_bad_homographies_are_refused():
     bg.reset()
     bg.begin(_noise(rng, 2.0, shape=(H, W + 2)))  # a new stream may have another size
     assert FILTER_VARIANCE_GAIN == pytest.approx(0.140625)
+
+
+def test_texture_is_found_at_a_cloud_edge_and_not_on_noisy_clear_sky():
+    rng = np.random.default_rng(8)
+    sky = np.linspace(130.0, 150.0, W)[None, :] * np.ones((H, 1))  # a smooth gradient
+    cloud = sky.copy()
+    cloud[:, W // 2:] += 12.0  # a cloud's edge down the middle, 12 DN (about 6 sigma)
+    frames = [np.clip(np.round(cloud + rng.normal(0.0, 2.0, (H, W))), 0, 255).astype(np.uint8)
+              for _ in range(40)]
+    bg = SkyBackground(min_age_frames=12)
+    _run(bg, frames)
+    clear = [bg.textured(u, v) for u in range(20, W // 2 - 30, 7) for v in range(20, H - 20, 7)]
+    edge = [bg.textured(W / 2 + du, v) for du in (-6.0, 0.0, 6.0) for v in range(20, H - 20, 11)]
+    assert np.mean(clear) < 0.02  # noise alone is not structure
+    assert all(edge)
