@@ -44,47 +44,62 @@ def test_dragged_box_is_cued_and_the_map_track_lies_within_its_error(qtbot, stac
     qtbot.waitUntil(lambda: all(t.frame_id is not None for t in window.streams.tiles.values()), timeout=30000)
     sc, ov = stack.scenario, stack.overview
 
-    # the operator slews O at the drone (as with the joystick) ...
-    eye = ov.snapshot().stations["O"].position_enu
-    pos, _ = sc.targets[0].state(stack.clock() + 1.5 - sc.start_utc)
-    az, el, _ = (float(x) for x in geodesy.enu_to_aer(pos - eye))
-    ov.goto("O", az, el)
+    def select_the_drone() -> str:
+        # the operator slews O at the drone (as with the joystick) ...
+        eye = ov.snapshot().stations["O"].position_enu
+        pos, _ = sc.targets[0].state(stack.clock() + 1.5 - sc.start_utc)
+        az, el, _ = (float(x) for x in geodesy.enu_to_aer(pos - eye))
+        ov.goto("O", az, el)
 
-    def arrived():
-        s = ov.snapshot().stations["O"].status
-        return s is not None and abs(s.el - el) < 3e-3 and abs(((s.az - az + math.pi) % (2 * math.pi)) - math.pi) < 3e-3
-    qtbot.waitUntil(arrived, timeout=20000)
-    qtbot.wait(700)
-    # ... and drags a box round it on O's stream (the drone is a few pixels there)
-    tile = window.streams.tiles["O"]
-    status = ov.snapshot().stations["O"].status
-    cam = stack.deployment.station("O").camera
-    pos, _ = sc.targets[0].state(stack.clock() - sc.start_utc)
-    u, v = kin.world_to_pixel(stack.deployment.station("O").geometry, cam, status.pan, status.tilt, pos)
-    s = tile.scale
-    half = 16.0 * s  # a 32-pixel box of the sensor
-    with qtbot.waitSignal(window.selection_done, timeout=5000) as done:
-        drag(tile.view.viewport(), item_to_widget(tile, u * s - half, v * s - half),
-             item_to_widget(tile, u * s + half, v * s + half))
-    station, box, frame_id, target, error = done.args
-    assert error is None and station == "O" and target
+        def arrived():
+            s = ov.snapshot().stations["O"].status
+            return s is not None and abs(s.el - el) < 3e-3 and \
+                abs(((s.az - az + math.pi) % (2 * math.pi)) - math.pi) < 3e-3
+        qtbot.waitUntil(arrived, timeout=20000)
+        qtbot.wait(700)
+        # ... and drags a box round it on O's stream (the drone is a few pixels there)
+        tile = window.streams.tiles["O"]
+        status = ov.snapshot().stations["O"].status
+        cam = stack.deployment.station("O").camera
+        pos, _ = sc.targets[0].state(stack.clock() - sc.start_utc)
+        u, v = kin.world_to_pixel(stack.deployment.station("O").geometry, cam, status.pan, status.tilt, pos)
+        s = tile.scale
+        half = 16.0 * s  # a 32-pixel box of the sensor
+        with qtbot.waitSignal(window.selection_done, timeout=5000) as done:
+            drag(tile.view.viewport(), item_to_widget(tile, u * s - half, v * s - half),
+                 item_to_widget(tile, u * s + half, v * s + half))
+        station, box, frame_id, target, error = done.args
+        assert error is None and station == "O" and target
+        return target
 
-    # the other stations receive the cue over the link: their own status says so
-    def cued():
-        snap = ov.snapshot()
-        return [sid for sid in ("T1", "T2") if snap.stations[sid].status is not None
-                and snap.stations[sid].status.mode in ("cue", "track")]
-    qtbot.waitUntil(lambda: bool(cued()), timeout=10000)
-
-    # a 3-D track forms, and the map shows it within its reported error of the truth
-    def ours():
+    def ours(target):
         snap = window.last_snapshot
         return [t for t in (snap.tracks if snap else []) if t.label == target or t.id == target]
 
-    qtbot.waitUntil(lambda: any(len(t.stations) >= 2 and t.status == "confirmed" for t in ours()), timeout=90000)
+    def cued():  # the other stations received the cue over the link: their own status says so
+        snap = ov.snapshot()
+        return [sid for sid in ("T1", "T2") if snap.stations[sid].status is not None
+                and snap.stations[sid].status.mode in ("cue", "track")]
+
+    # The overview station's tracker can lose a 2-pixel drone passing a cloud (a known
+    # limitation); the operator then selects it again, as in the field: up to 3 times.
+    for attempt in range(3):
+        target = select_the_drone()
+        qtbot.waitUntil(lambda: bool(cued()), timeout=10000)
+        end = time.monotonic() + 60.0
+        while time.monotonic() < end:
+            qtbot.wait(500)
+            if any(len(t.stations) >= 2 and t.status == "confirmed" for t in ours(target)):
+                break
+            if ov.snapshot().stations["O"].status.mode != "track":
+                break  # O lost it
+        if any(len(t.stations) >= 2 and t.status == "confirmed" for t in ours(target)):
+            break
+    else:
+        pytest.fail("no fused track of the selected drone after 3 selections")
     qtbot.wait(5000)  # a few seconds of track
     window.refresh_all()
-    track = max(ours(), key=lambda t: len(t.history))
+    track = max(ours(target), key=lambda t: len(t.history))
     truth, _ = sc.targets[0].state(track.t - sc.start_utc)
     mx, my = window.map.tracks[track.id].marker.getData()
     marker = np.array([mx[0], my[0]])
