@@ -64,6 +64,11 @@ class WorkerOptions:
     # own while scanning; cloud texture confirms now and then at 5-8, a drone in view
     # scores well above; a cued search, which knows where to look, accepts less
     auto_track_score: float = 12.0
+    # ... or a weaker one that moves against the background faster than clouds do: clouds
+    # at 1.5 km drifting 6 m/s cross at most ~4 mrad/s, a drone at 1-2 km flying 5 m/s
+    # crosses 3-5 mrad/s or more
+    moving_track_score: float = 7.0
+    moving_rate_rad_s: float = 5e-3
     acquire_margin_px: float = 24.0  # a scan starts tracks only this far inside the frame and the sky
     reject_s: float = 45.0  # a lock the overview rejected is not taken again for this long
     reject_radius_rad: float = math.radians(2.0)  # ... within this angle (clouds drift slowly)
@@ -327,8 +332,8 @@ class StationWorker:
             return
         if not self._arrived(t):
             return
-        det = self._best_detection(interior=True)
-        if det is not None and det.score >= self.options.auto_track_score:
+        det = self._best_detection(interior=True, acquire=True)
+        if det is not None:
             self._start_track(self._last_image, self._box_for(det), t)
             return
         if t - self._settled_at >= self._scan[self._scan_i].dwell:
@@ -345,17 +350,31 @@ class StationWorker:
         return ScanConfig()
 
     def _best_detection(self, near: np.ndarray | None = None, gate_px: float | None = None,
-                        interior: bool = False) -> Detection | None:
+                        interior: bool = False, acquire: bool = False) -> Detection | None:
         dets = self._detections
         if near is not None and gate_px is not None:
             dets = [d for d in dets if math.hypot(d.u - near[0], d.v - near[1]) <= gate_px]
         if interior:
             dets = [d for d in dets if self._interior(d)]
+        if acquire:
+            dets = [d for d in dets if self._acquirable(d)]
         if self._rejected:
             dets = [d for d in dets if not self._is_rejected(d)]
         if not dets:
             return None
         return max(dets, key=lambda d: d.score)
+
+    def _acquirable(self, det: Detection) -> bool:
+        """Strong enough to lock onto unprompted: very significant, or significant and
+        moving across the sky faster than clouds."""
+        o = self.options
+        if det.score >= o.auto_track_score:
+            return True
+        if det.score < o.moving_track_score or det.velocity is None:
+            return False
+        fps = self._fps or float(self.devices.camera.frame_rate or 30.0)  # the measured rate: frames drop
+        rate = math.hypot(*det.velocity) * fps * self.camera.angle_per_pixel
+        return rate >= o.moving_rate_rad_s
 
     def _reject_current(self) -> None:
         """Remember where the current track points, so a scan does not lock onto it again."""
@@ -396,8 +415,42 @@ class StationWorker:
     # ------------------------------------------------------------------ cueing
     def _start_cue(self, args: dict) -> None:
         if self.mode == "cue" and self._cue is not None and args.get("target") == self._cue["target"]:
-            self._cue["gate"] = self._cue_gate(args)  # a refresh: newer geometry, same stares
+            self._refresh_cue(args)
             return
+        reachable = self._cue_stares(args)
+        self._cue = {"target": args.get("target"), "points": reachable, "i": 0, "t0": self.clock(),
+                     "velocity": args.get("velocity"), "gate": self._cue_gate(args)}
+        if args.get("appearance"):
+            try:
+                self._appearance = AppearanceModel.from_bytes(bytes(args["appearance"]))
+            except OlsError as exc:
+                _log.warning("station %s: cue appearance rejected: %s", self.id, exc)
+        self.tracker = None
+        self._track = None
+        self._set_mode("cue")
+        self._go(reachable[0][1].pan, reachable[0][1].tilt)
+
+    def _refresh_cue(self, args: dict) -> None:
+        """Newer geometry of the target searched for: the target has moved since the cue
+        (tens of metres in a few seconds), so the stares follow the new ray or position;
+        the search carries on from the stare it is at."""
+        cue = self._cue
+        cue["gate"] = self._cue_gate(args)
+        try:
+            stares = self._cue_stares(args)
+        except OlsError:
+            return  # out of reach now: keep searching where it was
+        i = min(cue["i"], len(stares) - 1)
+        cue["points"], cue["i"] = stares, i
+        cue["velocity"] = args.get("velocity")
+        pan, tilt = stares[i][1].pan, stares[i][1].tilt
+        quarter = 0.25 * self.camera.field_of_view()[1]
+        if self._goal is None or max(abs(pan - self._goal[0]), abs(tilt - self._goal[1])) > quarter:
+            self._go(pan, tilt)
+
+    def _cue_stares(self, args: dict) -> list:
+        """(world point, aim) of each stare a cue asks for: the predicted position, the
+        points along another station's bearing ray one field of view apart, or a direction."""
         eye = kin.camera_pose(self.geom, *self._angles)[:3, 3]
         points: list[np.ndarray] = []
         if args.get("position") is not None:
@@ -420,17 +473,7 @@ class StationWorker:
                 reachable.append((p, a))
         if not reachable:
             raise OlsError(f"cue: station {self.id} cannot reach the cued direction within its joint limits")
-        self._cue = {"target": args.get("target"), "points": reachable, "i": 0, "t0": self.clock(),
-                     "velocity": args.get("velocity"), "gate": self._cue_gate(args)}
-        if args.get("appearance"):
-            try:
-                self._appearance = AppearanceModel.from_bytes(bytes(args["appearance"]))
-            except OlsError as exc:
-                _log.warning("station %s: cue appearance rejected: %s", self.id, exc)
-        self.tracker = None
-        self._track = None
-        self._set_mode("cue")
-        self._go(reachable[0][1].pan, reachable[0][1].tilt)
+        return reachable
 
     @staticmethod
     def _cue_gate(args: dict) -> dict:
