@@ -101,6 +101,33 @@ def test_demo_arrow_keys_move_the_emulated_ptu_the_right_way_and_space_halts(qtb
     qtbot.keyRelease(window.streams, Key.Key_Left)
 
 
+def test_demo_virtual_joystick_moves_the_emulated_ptu(qtbot, demo, settings):
+    from ols_app.devices.joystick import Joystick, JoystickMapping, VirtualJoystick
+    from ols_app.ui.main_window import MainWindow
+
+    pytest.importorskip("pygame")
+    window = MainWindow(demo.overview, settings=settings, joystick=Joystick(JoystickMapping(dead_zone=0.1, expo=0.0)))
+    qtbot.addWidget(window)
+    window.show()
+    virtual = VirtualJoystick(axes=4, buttons=8)
+    try:
+        qtbot.waitUntil(lambda: window.control.joystick.connected, timeout=5000)
+        sid = window.controlled
+        qtbot.waitUntil(lambda: _status(window, sid) is not None, timeout=5000)
+        pan0 = _status(window, sid).pan
+        virtual.set_axis(0, -0.6)  # stick left: the emulated unit turns anticlockwise
+        qtbot.waitUntil(lambda: _status(window, sid).pan < pan0 - 0.03, timeout=8000)
+        assert _status(window, sid).mode == "manual"
+        virtual.set_axis(0, 0.0)  # centred: it stops
+        qtbot.waitUntil(lambda: _status(window, sid).pan_rate == 0.0, timeout=5000)
+        stopped = _status(window, sid).pan
+        qtbot.wait(1000)
+        assert abs(_status(window, sid).pan - stopped) < 0.01
+    finally:
+        virtual.detach()
+        window.close()
+
+
 def test_demo_a_killed_worker_shows_down(qtbot, demo_window, demo):
     window = demo_window
     demo.kill_worker("O")
