@@ -370,11 +370,15 @@ class StationWorker:
         o = self.options
         if det.score >= o.auto_track_score:
             return True
-        if det.score < o.moving_track_score or det.velocity is None:
+        return det.score >= o.moving_track_score and self._moving(det)
+
+    def _moving(self, det: Detection) -> bool:
+        """Does it cross the sky faster than clouds can (options.moving_rate_rad_s)?"""
+        if det.velocity is None:
             return False
         fps = self._fps or float(self.devices.camera.frame_rate or 30.0)  # the measured rate: frames drop
         rate = math.hypot(*det.velocity) * fps * self.camera.angle_per_pixel
-        return rate >= o.moving_rate_rad_s
+        return rate >= self.options.moving_rate_rad_s
 
     def _reject_current(self) -> None:
         """Remember where the current track points, so a scan does not lock onto it again."""
@@ -542,8 +546,8 @@ class StationWorker:
         min_score = self.options.ray_cue_track_score if self._cue and self._cue["gate"].get("ray") \
             else self.options.cue_track_score
         for d in self._detections:
-            if d.score < min_score:
-                continue
+            if d.score < min_score and not (d.score >= self.options.cue_track_score and self._moving(d)):
+                continue  # along a ray a weaker one will do if it moves as clouds cannot
             miss = self._gate_distance(d)
             if miss > gate_px:
                 continue  # not where the cue says the target is: cloud texture, a bird, another target
