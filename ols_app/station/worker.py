@@ -64,11 +64,6 @@ class WorkerOptions:
     # own while scanning; cloud texture confirms now and then at 5-8, a drone in view
     # scores well above; a cued search, which knows where to look, accepts less
     auto_track_score: float = 12.0
-    # ... or a weaker one that moves against the background faster than clouds do: clouds
-    # at 1.5 km drifting 6 m/s cross at most ~4 mrad/s, a drone at 1-2 km flying 5 m/s
-    # crosses 3-5 mrad/s or more
-    moving_track_score: float = 7.0
-    moving_rate_rad_s: float = 5e-3
     acquire_margin_px: float = 24.0  # a scan starts tracks only this far inside the frame and the sky
     reject_s: float = 45.0  # a lock the overview rejected is not taken again for this long
     reject_radius_rad: float = math.radians(2.0)  # ... within this angle (clouds drift slowly)
@@ -332,8 +327,8 @@ class StationWorker:
             return
         if not self._arrived(t):
             return
-        det = self._best_detection(interior=True, acquire=True)
-        if det is not None:
+        det = self._best_detection(interior=True)
+        if det is not None and det.score >= self.options.auto_track_score:
             self._start_track(self._last_image, self._box_for(det), t)
             return
         if t - self._settled_at >= self._scan[self._scan_i].dwell:
@@ -350,35 +345,17 @@ class StationWorker:
         return ScanConfig()
 
     def _best_detection(self, near: np.ndarray | None = None, gate_px: float | None = None,
-                        interior: bool = False, acquire: bool = False) -> Detection | None:
+                        interior: bool = False) -> Detection | None:
         dets = self._detections
         if near is not None and gate_px is not None:
             dets = [d for d in dets if math.hypot(d.u - near[0], d.v - near[1]) <= gate_px]
         if interior:
             dets = [d for d in dets if self._interior(d)]
-        if acquire:
-            dets = [d for d in dets if self._acquirable(d)]
         if self._rejected:
             dets = [d for d in dets if not self._is_rejected(d)]
         if not dets:
             return None
         return max(dets, key=lambda d: d.score)
-
-    def _acquirable(self, det: Detection) -> bool:
-        """Strong enough to lock onto unprompted: very significant, or significant and
-        moving across the sky faster than clouds."""
-        o = self.options
-        if det.score >= o.auto_track_score:
-            return True
-        return det.score >= o.moving_track_score and self._moving(det)
-
-    def _moving(self, det: Detection) -> bool:
-        """Does it cross the sky faster than clouds can (options.moving_rate_rad_s)?"""
-        if det.velocity is None:
-            return False
-        fps = self._fps or float(self.devices.camera.frame_rate or 30.0)  # the measured rate: frames drop
-        rate = math.hypot(*det.velocity) * fps * self.camera.angle_per_pixel
-        return rate >= self.options.moving_rate_rad_s
 
     def _reject_current(self) -> None:
         """Remember where the current track points, so a scan does not lock onto it again."""
@@ -546,8 +523,8 @@ class StationWorker:
         min_score = self.options.ray_cue_track_score if self._cue and self._cue["gate"].get("ray") \
             else self.options.cue_track_score
         for d in self._detections:
-            if d.score < min_score and not (d.score >= self.options.cue_track_score and self._moving(d)):
-                continue  # along a ray a weaker one will do if it moves as clouds cannot
+            if d.score < min_score:
+                continue
             miss = self._gate_distance(d)
             if miss > gate_px:
                 continue  # not where the cue says the target is: cloud texture, a bird, another target

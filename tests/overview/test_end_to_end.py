@@ -83,8 +83,9 @@ def run(tmp_path_factory):
         out["target"] = _select_drone(stack, sc, "O")
         t_sel = stack.clock()
 
-        def fused():
-            return [t for t in ov.snapshot().tracks if len(t.stations) >= 2 and t.status == "confirmed"]
+        def fused():  # the selected target's track (a station's own scan may hold another)
+            return [t for t in ov.snapshot().tracks if len(t.stations) >= 2 and t.status == "confirmed"
+                    and out["target"] in (t.label, t.id)]
         got = _wait(fused, HANDOFF_WAIT_S, 0.5)
         out["fixed_after_s"] = None if not got else stack.clock() - t_sel
         if got:

@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import cv2
@@ -73,9 +73,6 @@ class Detection:
     box: Box  # (x, y, w, h), corner convention
     contrast: float  # signed mean difference to background, DN (dark target < 0)
     hits: int = 1  # frames it was confirmed over
-    # (du, dv) px/frame against the background (ego-motion compensated), from a straight-line
-    # fit to its last positions; None until it has enough of them
-    velocity: tuple[float, float] | None = None
 
 
 # ---------------------------------------------------------------------- configuration
@@ -458,11 +455,6 @@ def detect_blobs(
         if len(out) >= max_count:
             break
     return out
-
-
-def _velocity(track: "_Track") -> tuple[float, float] | None:
-    got = track.fit()
-    return None if got is None else (float(got[0][0]), float(got[0][1]))
 
 
 def _shifted(d: Detection, du: float, dv: float, hits: int | None = None) -> Detection:
@@ -863,8 +855,7 @@ class SkyDetector:
             keep.append(t)
         self._tracks = keep
         seen = [t for t in keep if t.det is not None]
-        self._candidates = [replace(_shifted(t.det, 0.0, 0.0, hits=t.hits), velocity=_velocity(t))
-                            for t in seen]
+        self._candidates = [_shifted(t.det, 0.0, 0.0, hits=t.hits) for t in seen]
         out = [c for t, c in zip(seen, self._candidates) if t.confirmed]
         out.sort(key=lambda d: -d.score)
         return out
