@@ -1,5 +1,6 @@
 import csv
 import math
+import time
 from pathlib import Path
 
 import cv2
@@ -60,6 +61,7 @@ def test_the_camera_sees_what_the_ptu_really_points_at(world):
     ptu = open_ptu(st.device_uris()["ptu"], clock=world.clock)
     try:
         ptu.move_to(a.pan, a.tilt, wait=True, timeout=30)
+        time.sleep(0.5)  # the driver reports arrival on whole steps; the shafts finish the last fraction
         t_done = world.clock()
         frame = st.camera.read(timeout=5.0)
         while frame.t_exposure <= t_done:  # a frame exposed before the move ended may be queued

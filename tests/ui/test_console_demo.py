@@ -114,6 +114,10 @@ def test_demo_virtual_joystick_moves_the_emulated_ptu(qtbot, demo, settings):
         qtbot.waitUntil(lambda: window.control.joystick.connected, timeout=5000)
         sid = window.controlled
         qtbot.waitUntil(lambda: _status(window, sid) is not None, timeout=5000)
+        demo.overview.set_mode(sid, "idle")  # a scanning unit moves by itself
+        qtbot.waitUntil(lambda: _status(window, sid).mode == "idle" and _status(window, sid).pan_rate == 0.0,
+                        timeout=8000)
+        qtbot.wait(1500)  # the last slew ends
         pan0 = _status(window, sid).pan
         virtual.set_axis(0, -0.6)  # stick left: the emulated unit turns anticlockwise
         qtbot.waitUntil(lambda: _status(window, sid).pan < pan0 - 0.03, timeout=8000)
