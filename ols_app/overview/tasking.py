@@ -23,8 +23,12 @@ RECENT_S = 1.5  # an observation this recent means the station sees the target
 class Tasker:
     def __init__(self, overview, auto_cue: bool = True, cooldown_s: float = 12.0,
                  ray_range_m: tuple[float, float] = (250.0, 4500.0), max_cued: int = 3,
-                 confirm_timeout_s: float = 50.0):
+                 confirm_timeout_s: float = 50.0, ceiling_m: float = 1000.0):
         self.ov = overview
+        # A track this far above the deployment's origin is taken for cloud texture that
+        # several stations locked onto (a cloud lump triangulates as well as a drone, at
+        # the cloud base and the wind's speed): its stations are released.
+        self.ceiling_m = ceiling_m
         # A target only its finder sees this long after the others were cued along its
         # bearing is taken for a false lock (cloud texture, a skyline feature) and released.
         self.confirm_timeout_s = confirm_timeout_s
@@ -111,7 +115,7 @@ class Tasker:
             if not seeing:
                 self._alone_since.pop(target, None)
                 continue
-            if self._unconfirmed(target, seeing, tracks, now):
+            if self._unconfirmed(target, seeing, tracks, now) or self._above_ceiling(target, seeing, tracks):
                 continue
             # stations searching for this target get the newest geometry about once a second
             refresh = [sid for sid, v in views.items()
@@ -146,6 +150,19 @@ class Tasker:
                     self._cue(sid, target, now, ray={"origin": origin.tolist(), "direction": d.tolist(),
                                                      "range_min": self.ray_range_m[0],
                                                      "range_max": self.ray_range_m[1]}, why=f"bearing of {src}")
+
+    def _above_ceiling(self, target: str, seeing: set, tracks: dict) -> bool:
+        track = self._track_for(target, tracks)
+        if track is None or len(track.stations) < 2 or track.position_enu[2] <= self.ceiling_m \
+                or target in self._manual:
+            return False
+        for sid in sorted(seeing):
+            self.ov.send(sid, "mode", mode="scan", reject=True)
+            self.ov.log("warning", sid, f"target {target} is {track.position_enu[2]:.0f} m up, above the "
+                                        f"{self.ceiling_m:.0f} m ceiling: taken for cloud texture and released")
+            self.ov.event("above_ceiling", station=sid, target=target)
+        del self._latest[target]
+        return True
 
     def _unconfirmed(self, target: str, seeing: set, tracks: dict, now: float) -> bool:
         """Release a lone station's target that no cued station has found in time."""

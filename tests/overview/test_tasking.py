@@ -122,3 +122,16 @@ def test_a_bearing_off_the_track_two_others_hold_is_not_fused(stand_ins):
     assert np.linalg.norm(track.position_enu - TARGET) < 1.0  # the others keep it where it is
     assert any("not fused" in e.text and e.source == "T2" for e in snap.log)
     assert _until(lambda: any(c.args.get("reject") for c in st["T2"].sent("mode")), 5.0)  # and T2 is sent to scan
+
+
+def test_a_track_above_the_ceiling_is_taken_for_cloud_and_released(stand_ins):
+    ov, st = stand_ins
+    cloud = np.array([-800.0, 900.0, 1500.0])  # a cloud lump three stations locked onto
+    st["T1"].observe = cloud
+    assert _until(lambda: any(e["kind"] == "discovered" for e in ov.snapshot().events), 5.0)
+    target = next(e["target"] for e in ov.snapshot().events if e["kind"] == "discovered")
+    for sid in ("O", "T2"):
+        st[sid].target, st[sid].observe = target, cloud
+    assert _until(lambda: any(e["kind"] == "above_ceiling" for e in ov.snapshot().events), 8.0)
+    for sid in ("O", "T1", "T2"):
+        assert _until(lambda: any(c.args.get("reject") for c in st[sid].sent("mode")), 3.0), sid
