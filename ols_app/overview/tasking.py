@@ -156,12 +156,8 @@ class Tasker:
         if track is None or len(track.stations) < 2 or track.position_enu[2] <= self.ceiling_m \
                 or target in self._manual:
             return False
-        for sid in sorted(seeing):
-            self.ov.send(sid, "mode", mode="scan", reject=True)
-            self.ov.log("warning", sid, f"target {target} is {track.position_enu[2]:.0f} m up, above the "
-                                        f"{self.ceiling_m:.0f} m ceiling: taken for cloud texture and released")
-            self.ov.event("above_ceiling", station=sid, target=target)
-        del self._latest[target]
+        self._release(target, seeing, "above_ceiling", f"{track.position_enu[2]:.0f} m up, above the "
+                      f"{self.ceiling_m:.0f} m ceiling: taken for cloud texture and released")
         return True
 
     def _unconfirmed(self, target: str, seeing: set, tracks: dict, now: float) -> bool:
@@ -175,17 +171,21 @@ class Tasker:
         if now - since < self.confirm_timeout_s or not cued:
             return False
         del self._alone_since[target]
-        for sid in sorted(seeing):
-            self.ov.send(sid, "mode", mode="scan", reject=True)
-            self.ov.log("warning", sid, f"target {target}: seen by {sid} alone for {now - since:.0f} s, no cued "
-                                        f"station found it: taken for a false lock and released")
-            self.ov.event("unconfirmed", station=sid, target=target)
         for sid, _ in cued:  # the searches for it end too
             status = getattr(self.ov._views.get(sid), "status", None)
             if sid not in seeing and getattr(status, "mode", None) == "cue":
                 self.ov.send(sid, "mode", mode="scan")
-        del self._latest[target]
+        self._release(target, seeing, "unconfirmed", f"seen alone for {now - since:.0f} s, no cued station "
+                      "found it: taken for a false lock and released")
         return True
+
+    def _release(self, target: str, seeing: set, kind: str, why: str) -> None:
+        """Send the stations holding a target taken for a false lock back to scanning, away from it."""
+        for sid in sorted(seeing):
+            self.ov.send(sid, "mode", mode="scan", reject=True)
+            self.ov.log("warning", sid, f"target {target}: {why}")
+            self.ov.event(kind, station=sid, target=target)
+        del self._latest[target]
 
     def _cue_geometry(self, target: str, track, per_station: dict, seeing: set) -> dict:
         """The newest geometry of a target for a cue: the fused track when there is one,
