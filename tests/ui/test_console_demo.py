@@ -124,6 +124,7 @@ def test_demo_virtual_joystick_moves_the_emulated_ptu(qtbot, demo, settings):
         assert _status(window, sid).mode == "manual"
         virtual.set_axis(0, 0.0)  # centred: it stops
         qtbot.waitUntil(lambda: _status(window, sid).pan_rate == 0.0, timeout=5000)
+        qtbot.wait(700)  # the rate command is zero at once; the unit decelerates on its ramp
         stopped = _status(window, sid).pan
         qtbot.wait(1000)
         assert abs(_status(window, sid).pan - stopped) < 0.01
