@@ -31,7 +31,7 @@ from ols_app.engine.errors import GeometryError, OlsError
 from ols_app.engine.precision import AngularBudget
 from ols_app.engine.steering import RateServo, ScanConfig, ServoConfig, Stare, ray_search_points, scan_pattern
 from ols_app.engine.vision.appearance import AppearanceModel
-from ols_app.engine.vision.detection import Detection, DetectorConfig, SkyDetector
+from ols_app.engine.vision.detection import Detection, DetectorConfig, SkyDetector, detect_blobs
 from ols_app.engine.vision.egomotion import rotation_homography
 from ols_app.engine.vision.skymask import horizon_mask
 from ols_app.engine.vision.tracker import LongTermTracker, TrackResult, TrackState
@@ -201,20 +201,34 @@ class StationWorker:
         return self._mask
 
     def _start_track(self, image: np.ndarray, box, t: float, target: str | None = None,
-                     loose: bool = False) -> None:
-        """Track what ``box`` holds. ``loose``: an operator's box, centred on the target but
-        maybe several times its size: a small target is looked for in the box's central
-        half first (cloud edges elsewhere in the box can outshine a 2 px drone)."""
+                     loose: bool = False, det: Detection | None = None) -> None:
+        """Track what ``box`` holds. ``det``: the detection the box came from; its polarity
+        and size tell the tracker what it is (a 2 px dark dot beside a dark cloud lane is
+        otherwise ambiguous). ``loose``: an operator's box, centred on the target but maybe
+        several times its size: the strongest compact blob in its central half is taken
+        for the target when there is one (cloud edges elsewhere in the box can outshine a
+        2 px drone), else the box's content decides."""
         tracker, first = None, None
         x, y, w, h = (float(b) for b in box)
-        if loose and max(w, h) > 2 * self.options.track_box_min_px:
-            inner = LongTermTracker()
-            got = inner.init(image, (x + w / 4, y + h / 4, w / 2, h / 2))
-            if inner.point_mode:
-                tracker, first = inner, got
+        if loose and det is None and max(w, h) > 2 * self.options.track_box_min_px:
+            inner = (x + w / 4, y + h / 4, w / 2, h / 2)
+            blobs = [b for b in detect_blobs(image, k_sigma=5.0, region=inner, max_size_px=10.0)
+                     if inner[0] <= b.u <= inner[0] + inner[2] and inner[1] <= b.v <= inner[1] + inner[3]]
+            if blobs:
+                det = blobs[0]
+                box = self._box_for(det)
+            else:
+                probe = LongTermTracker()
+                got = probe.init(image, inner)
+                if probe.point_mode:
+                    tracker, first = probe, got
         if tracker is None:
             tracker = LongTermTracker()
-            first = tracker.init(image, box)  # a bad box raises here, leaving the old state as it was
+            hints = {}
+            if det is not None:
+                hints = {"polarity": -1 if det.contrast < 0 else 1,
+                         "point_px": float(det.size_px) if det.size_px < tracker.config.point_target_px else None}
+            first = tracker.init(image, box, **hints)  # a bad box raises here, leaving the old state as it was
         self.tracker, self._track = tracker, first
         self._track_id += 1
         self._target = target
@@ -329,7 +343,7 @@ class StationWorker:
             return
         det = self._best_detection(interior=True)
         if det is not None and det.score >= self.options.auto_track_score:
-            self._start_track(self._last_image, self._box_for(det), t)
+            self._start_track(self._last_image, self._box_for(det), t, det=det)
             return
         if t - self._settled_at >= self._scan[self._scan_i].dwell:
             self._scan_i = (self._scan_i + 1) % len(self._scan)
@@ -504,7 +518,7 @@ class StationWorker:
         pred = kin.world_to_pixel(self.geom, self.camera, *self._angles, point)
         det = self._pick_cued(pred)
         if det is not None:
-            self._start_track(self._last_image, self._box_for(det), t, target=cue["target"])
+            self._start_track(self._last_image, self._box_for(det), t, target=cue["target"], det=det)
             self._cue = None
             return
         if t - self._settled_at >= self.options.cue_dwell_s:
@@ -589,7 +603,7 @@ class StationWorker:
                 det = self._best_detection()
                 if det is None:
                     raise OlsError("mode track: nothing to track (select a box or wait for a detection)")
-                self._start_track(self._last_image, self._box_for(det), self._last_t)
+                self._start_track(self._last_image, self._box_for(det), self._last_t, det=det)
                 return {"track_id": self._track_id}
             if a.get("reject"):
                 self._reject_current()

@@ -371,6 +371,7 @@ class LongTermTracker:
         self._restart_velocity: tuple[float, float] | None = None
         self._speed_before_loss = 0.0
         self._blob: NDArray | None = None    # point mode: mean residual patch of the target
+        self._ego = False                    # updates come with the camera's own motion (homographies)
 
     # ------------------------------------------------------------------ properties
     @property
@@ -401,8 +402,14 @@ class LongTermTracker:
         return self._point
 
     # ------------------------------------------------------------------ set-up
-    def init(self, image, box: Box, frame: int = 0) -> TrackResult:
-        """Start tracking the target inside ``box`` (x, y, w, h px, ours) of ``image``."""
+    def init(self, image, box: Box, frame: int = 0, polarity: int | None = None,
+             point_px: float | None = None) -> TrackResult:
+        """Start tracking the target inside ``box`` (x, y, w, h px, ours) of ``image``.
+
+        What a detection already knows about the target may be given: ``polarity`` -1 for
+        a target darker than the sky, +1 brighter; ``point_px`` its size when it is a point
+        target (under ``point_target_px``), centred in the box. Otherwise the box's content
+        decides (sky structure in the box can mislead that: a dark lane beside a dark dot)."""
         gray = _as_gray(image)
         H, W = gray.shape
         try:
@@ -416,15 +423,22 @@ class LongTermTracker:
                               f"(x, y must be >= -0.5 and x + w <= {W - 0.5}, y + h <= {H - 0.5})")
         if float(np.ptp(gray)) == 0.0:
             raise VisionError("image is blank (every pixel has the same value): nothing to track")
+        if polarity not in (None, -1, 1):
+            raise VisionError(f"polarity must be -1 (dark), +1 (bright) or None, got {polarity!r}")
+        if point_px is not None and not (math.isfinite(point_px) and 0 < point_px):
+            raise VisionError(f"point_px must be a positive size in px, got {point_px!r}")
         self._shape = (H, W)
         self._frame = int(frame)
         self._set_noise_floor(gray)
-        self._polarity, tight, (bu, bv), core = self._probe_target(gray, (x, y, w, h))
+        self._polarity, tight, (bu, bv), core = self._probe_target(gray, (x, y, w, h), polarity)
         # a point target: small, or a compact core whose outline grew on sky clutter
         pt = self.config.point_target_px
         extent = max(tight[2], tight[3])
         self._point = extent < pt or (core <= 0.7 * pt and extent < 1.5 * pt)
         self._target_px = core if self._point else max(tight[2], tight[3])
+        if point_px is not None and point_px < pt:
+            self._point, self._target_px = True, max(float(point_px), 1.0)
+            bu, bv = x + w / 2, y + h / 2
         if self._point:
             # track the blob's centroid; the box keeps the size the user drew
             cu, cv_ = bu, bv
@@ -500,6 +514,7 @@ class LongTermTracker:
             self._set_noise_floor(gray)
         self._shape = gray.shape
         hmat = _check_homography(homography)
+        self._ego = self._ego or hmat is not None
         self._frame = self._frame + 1 if frame is None else int(frame)
         was_lost = self._state == TrackState.LOST
         if self._motion is not None:
@@ -575,7 +590,8 @@ class LongTermTracker:
         ww, hh = max(w, s), max(h, s)
         return (x + w / 2 - ww / 2, y + h / 2 - hh / 2, ww, hh)
 
-    def _probe_target(self, gray: NDArray, box: Box) -> tuple[int, Box, tuple[float, float], float]:
+    def _probe_target(self, gray: NDArray, box: Box, polarity: int | None = None
+                      ) -> tuple[int, Box, tuple[float, float], float]:
         """Polarity, tight box, centroid and core size (px, above half the peak) of the object
         inside a (possibly loose) ``box``.
 
@@ -622,7 +638,14 @@ class LongTermTracker:
             return peak * (1.0 if sel.mean() < 0.6 and core else 0.3) * (1.0 if alone else 0.3) * (
                 1.0 if clear else 0.7)
 
-        pol = 1 if key(sel_b, ib, clear_b, 1) >= key(sel_d, idk, clear_d, -1) else -1
+        if polarity is not None:  # known: the other polarity's response is sky, not target
+            pol = polarity
+            if pol > 0:
+                sel_d = np.zeros_like(sel_d)
+            else:
+                sel_b = np.zeros_like(sel_b)
+        else:
+            pol = 1 if key(sel_b, ib, clear_b, 1) >= key(sel_d, idk, clear_d, -1) else -1
         if not (sel_b.any() or sel_d.any()):  # nothing stands out: the box is the target
             return pol, box, (x + w / 2, y + h / 2), max(w, h)
         # both polarities outline the object (a drone has bright and dark parts)
@@ -684,7 +707,13 @@ class LongTermTracker:
         return self._integrate(gray, flow, dets, was_lost)
 
     def _min_gate(self) -> float:
-        """Smallest gate radius, px: real targets jitter (camera shake, turbulence, compression)."""
+        """Smallest gate radius, px: real targets jitter (camera shake, turbulence, compression).
+        With the pan-tilt unit's motion given (homographies), the camera's own shake is not
+        in the image motion, and a small target moves smoothly: a tighter gate keeps cloud
+        texture drifting past a 2-3 px target from taking the track over (it did, about
+        one frame in five on the default scenario's cued stations)."""
+        if self._ego:
+            return 1.0 + 0.5 * self._target_px
         return 2.0 + self._target_px
 
     def _gate_radius(self, was_lost: bool) -> float:

@@ -1,0 +1,99 @@
+"""The long-term tracker on the default scenario's own frames: the 1.5 m drone at 0.6-1 km,
+2-3 px dark on cloud texture, seen by a station whose pan-tilt unit follows it a little
+unsteadily (as the servo does), with the unit's motion given as homographies and the
+track started from a detection-sized box with the detection's polarity and size.
+
+These are the moments where the tracker used to slide onto cloud texture drifting past
+the drone (O at 100 s: the drone in front of a cloud band; T2 at 60 s: at the end of a
+dark cloud lane): whenever it claims the target it must be on it, and it must hold it
+for most of the run.
+"""
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ols_app.devices.ptu import open_ptu
+from ols_app.engine.kinematics import aim, camera_pose
+from ols_app.engine.vision.egomotion import rotation_homography
+from ols_app.engine.vision.tracker import LongTermTracker, TrackState
+from ols_app.sim.clock import SimClock
+from ols_app.sim.scenario import load_scenario
+from ols_app.sim.world import SimWorld
+
+ROOT = Path(__file__).resolve().parents[2]
+SCENARIO = load_scenario(ROOT / "resources" / "scenarios" / "default.toml")
+FPS = 8.0
+
+
+def _follow(station: str, t0: float, frames: int):
+    """Frames, homographies (previous -> this frame, from the believed geometry at the
+    reported angles) and the drone's true pixel, the unit aimed at the drone with a lead
+    that wavers by +-0.3 s."""
+    clock = SimClock(SCENARIO.start_utc + t0, paused=True)
+    drone = SCENARIO.targets[0]
+    out = []
+    with SimWorld(SCENARIO, clock=clock, scale=1.0, frame_rate=FPS) as world:
+        st = world.station(station)
+        geom, cam = st.config.geometry, st.renderer.camera
+        ptu = open_ptu(st.device_uris()["ptu"], clock=clock)
+        try:
+            pos, _ = drone.state(clock.now() - SCENARIO.start_utc)
+            a = aim(geom, cam, point=pos, near=ptu.angles()[:2])
+            ptu.move_to(a.pan, a.tilt)
+            for _ in range(200):  # the slew, in simulated time
+                clock.step(0.05)
+                time.sleep(0.002)
+            prev = None
+            for k in range(frames):
+                t = clock.now()
+                pos, _ = drone.state(t - SCENARIO.start_utc + 0.3 + 0.3 * math.sin(k / 7))
+                a = aim(geom, cam, point=pos, near=ptu.angles()[:2])
+                ptu.move_to(a.pan, a.tilt)
+                time.sleep(0.002)
+                image = st.render(t)
+                fr = st.last_frame
+                pose = camera_pose(geom, fr.pan, fr.tilt)  # the worker's angles at exposure
+                h = None if prev is None else rotation_homography(cam, prev, pose)
+                prev = pose
+                truth = st.renderer.project(fr.pose, drone.state(t - SCENARIO.start_utc)[0])
+                out.append((image, h, truth))
+                clock.step(1.0 / FPS)
+        finally:
+            ptu.close()
+    return out
+
+
+@pytest.mark.parametrize("station,t0,frames,held_share", [("O", 100.0, 64, 0.8), ("T2", 60.0, 24, 0.6)])
+def test_the_drone_in_front_of_clouds_is_held_and_never_traded_for_cloud_texture(station, t0, frames, held_share):
+    seq = _follow(station, t0, frames)
+    image, _, (u, v) = seq[0]
+    tracker = LongTermTracker()
+    # what the detector hands over: a 9-10 px box round a dark blob of about 3 px
+    tracker.init(image, (u - 5, v - 5, 10, 10), polarity=-1, point_px=3.0)
+    assert tracker.point_mode
+    held = 0
+    for k, (image, h, (u, v)) in enumerate(seq[1:], start=1):
+        r = tracker.update(image, homography=h)
+        if r.state is TrackState.LOST:
+            continue
+        err = math.hypot(r.u - u, r.v - v)
+        assert err < 3.0, f"{station} frame {k}: {r.state.value} {err:.1f} px off the drone"
+        held += 1
+    assert held >= held_share * (len(seq) - 1), f"{station}: held {held} of {len(seq) - 1} frames"
+
+
+def test_hints_are_checked():
+    img = np.full((100, 120), 120, np.uint8)
+    img[40:43, 50:53] = 60
+    t = LongTermTracker()
+    from ols_app.engine.vision.errors import VisionError
+
+    with pytest.raises(VisionError, match="polarity"):
+        t.init(img, (46.0, 36.0, 10.0, 10.0), polarity=0)
+    with pytest.raises(VisionError, match="point_px"):
+        t.init(img, (46.0, 36.0, 10.0, 10.0), point_px=-2.0)
+    r = t.init(img, (46.0, 36.0, 10.0, 10.0), polarity=-1, point_px=3.0)
+    assert t.point_mode and math.hypot(r.u - 51.0, r.v - 41.0) < 0.3
