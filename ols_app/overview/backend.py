@@ -414,7 +414,10 @@ class Overview:
         r = float(np.linalg.norm(v))
         d = np.asarray(geodesy.aer_to_enu(obs.az, obs.el, 1.0), float)
         miss = math.acos(max(-1.0, min(1.0, float(d @ v) / r)))
-        allowed = 5.0 * math.hypot(obs.sigma_rad, track.sigma_m / r) + 1e-3  # + a frame's motion
+        # 3.5 sigma (2 axes: about 0.2 % of good bearings fall outside) and half a mrad for
+        # the track's velocity error over dt; a tracker sliding onto cloud texture drifts
+        # a few mrad a second and is caught within a few frames, before it drags the track
+        allowed = 3.5 * math.hypot(obs.sigma_rad, track.sigma_m / r) + 0.5e-3
         if miss <= allowed:
             self._inconsistent.pop(sid, None)
             return True
