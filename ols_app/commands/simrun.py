@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ols_app.commands.progress import ProgressLine
-from ols_app.errors import ConfigError
+from ols_app.errors import ConfigError, OlsError
 
 CHI2_3_95 = 7.815  # 95 % point of chi-square with 3 degrees of freedom
 
@@ -30,32 +30,100 @@ def add_run_parser(sub) -> None:
     r.add_argument("--fps", type=float, default=10.0, help="camera frame rate of every station (10)")
     r.add_argument("--start", type=float, default=0.0, help="seconds after the scenario start")
     r.add_argument("--record", action="store_true", help="also record everything to an MCAP file in --report")
+    r.add_argument("--config", type=Path, default=None,
+                   help="deployment file the system believes (default: the scenario's); e.g. one the wizards "
+                   "corrected. The world stands as the scenario's truth says either way")
+    r.add_argument("--stations", default=None, help="comma-separated station ids to run (default: all)")
+    r.add_argument("--operator", default=None, metavar="STATION[:TARGET]",
+                   help="a scripted operator slews STATION at TARGET (default: the first) after the start and "
+                   "drags a box round it where its camera shows it, as in the console; the back end hands it on")
     r.set_defaults(func=run_sim)
 
 
 def run_sim(args: argparse.Namespace) -> int:
-    from ols_app.commands.simstack import SimStack
     from ols_app.sim.scenario import load_scenario
 
     if not (args.duration > 0 and math.isfinite(args.duration)):
         raise ConfigError(f"--duration: expected positive seconds, got {args.duration!r}")
     sc = load_scenario(args.scenario)
-    args.report.mkdir(parents=True, exist_ok=True)
-    stack = SimStack(sc, scale=args.scale, fps=args.fps, log_dir=args.report / "logs", start_offset_s=args.start,
-                     record_dir=(args.report / "recording") if args.record else None)
-    progress = ProgressLine("sim run")
+    stations = [s.strip() for s in args.stations.split(",") if s.strip()] if args.stations else None
+    for sid in stations or []:
+        sc.deployment.station(sid)  # an unknown id is a ConfigError naming the known ones
+    operator = None
+    if args.operator:
+        sid, _, target = args.operator.partition(":")
+        sc.deployment.station(sid)
+        if stations and sid not in stations:
+            raise ConfigError(f"--operator: station {sid!r} is not among --stations {stations}")
+        if not sc.targets:
+            raise ConfigError(f"--operator: the scenario {args.scenario} has no targets")
+        operator = (sid, sc.target(target) if target else sc.targets[0])
+    report = simulate(sc, args.duration, args.report, scale=args.scale, fps=args.fps, start=args.start,
+                      stations=stations, config=args.config, operator=operator, record=args.record)
+    print(summary_text(report))
+    return 0
+
+
+def simulate(sc, duration: float, report_dir: Path, *, scale: float = 0.5, fps: float = 10.0, start: float = 0.0,
+             stations: list[str] | None = None, config: Path | None = None, operator=None, record: bool = False,
+             quiet: bool = False) -> dict:
+    """One headless run of `duration` s (see :func:`run_sim`); writes the report into
+    `report_dir` and returns it. ``operator``: (station id, Target) for
+    :func:`operator_select` right after the start."""
+    from ols_app.commands.simstack import SimStack
+
+    report_dir.mkdir(parents=True, exist_ok=True)
+    stack = SimStack(sc, scale=scale, fps=fps, log_dir=report_dir / "logs", start_offset_s=start,
+                     record_dir=(report_dir / "recording") if record else None, config=config, stations=stations)
+    progress = ProgressLine("sim run") if not quiet else (lambda *_: None)
     t_wall0 = time.monotonic()
     with stack:
         t0 = stack.clock()
-        while (elapsed := stack.clock() - t0) < args.duration:
-            progress(int(min(elapsed, args.duration)), int(math.ceil(args.duration)))
+        if operator is not None:
+            operator_select(stack, *operator)
+        while (elapsed := stack.clock() - t0) < duration:
+            progress(int(min(elapsed, duration)), int(math.ceil(duration)))
             time.sleep(0.5)
-        progress(int(math.ceil(args.duration)), int(math.ceil(args.duration)))
+        progress(int(math.ceil(duration)), int(math.ceil(duration)))
         report = build_report(stack, sc, t0, stack.clock())
     report["wall_s"] = time.monotonic() - t_wall0
-    write_report(report, stack, args.report)
-    print(summary_text(report))
-    return 0
+    write_report(report, stack, report_dir)
+    return report
+
+
+# ------------------------------------------------------------------ scripted operator
+def operator_select(stack, station: str, target, lead_s: float = 1.5, settle_s: float = 15.0) -> str:
+    """What an operator does at the console: slew `station` at where `target` will be
+    after the slew, then drag a 32 px box round it where the camera shows it (the TRUE
+    pose: what the picture shows, whatever the deployment file believes). Returns the
+    global target id the back end gave the selection."""
+    from ols_app.engine import geodesy
+    from ols_app.engine import kinematics as kin
+
+    sc, ov = stack.scenario, stack.overview
+    eye = ov.snapshot().stations[station].position_enu
+    pos, _ = target.state(stack.clock() + lead_s - sc.start_utc)
+    az, el, _ = (float(x) for x in geodesy.enu_to_aer(pos - eye))
+    ov.goto(station, az, el)
+    end = time.monotonic() + settle_s
+    while True:
+        st = ov.snapshot().stations[station].status
+        if st is not None and st.mode == "manual" and abs(st.el - el) < 3e-3 and \
+                abs((st.az - az + math.pi) % (2 * math.pi) - math.pi) < 3e-3:
+            break
+        if time.monotonic() > end:
+            raise OlsError(f"operator: station {station} did not slew to {target.id} within {settle_s:g} s")
+        time.sleep(0.1)
+    time.sleep(0.6)  # a status from after the slew
+    st = ov.snapshot().stations[station].status
+    pan, tilt = sc.station_truth(station).true_joint_angles(st.pan, st.tilt)
+    cam = sc.deployment.station(station).camera.scaled(stack.scale)
+    pos, _ = target.state(stack.clock() - sc.start_utc)
+    u, v = (float(x) for x in kin.world_to_pixel(sc.true_geometry(station), cam, float(pan), float(tilt), pos))
+    if not (16 < u < cam.width - 16 and 16 < v < cam.height - 16):
+        raise OlsError(f"operator: {target.id} is not in {station}'s picture after the slew (pixel {u:.0f}, {v:.0f})")
+    half = 16.0
+    return ov.select(station, (u - half, v - half, 2 * half, 2 * half))
 
 
 # ------------------------------------------------------------------ report
@@ -90,14 +158,16 @@ def build_report(stack, sc, t0: float, t1: float) -> dict:
             truth, _ = target.state(ts - sc.start_utc)
             seen = [s for s in eyes]
             cam = dep.station(seen[0]).camera
-            sigma = AngularBudget.from_parts(pixel_sigma_px=opts.pixel_sigma_px, angle_per_pixel=cam.angle_per_pixel
-                                             / stack.scale * 1.0, ptu_resolution=opts.ptu_resolution,
-                                             heading_sigma=opts.heading_sigma, level_sigma=opts.level_sigma).total
+            # Each station's bearing sigma as the back end models it: pixel noise and PTU steps,
+            # and the pointing sigma of its stationing (the file's per-station ones, else the budget's).
+            sensor = AngularBudget.from_parts(pixel_sigma_px=opts.pixel_sigma_px, angle_per_pixel=cam.angle_per_pixel
+                                              / stack.scale, ptu_resolution=opts.ptu_resolution).total
+            sigma = {s: math.hypot(sensor, dep.pointing_sigma(s)) for s in eyes}
             st_obs = _stations_per_epoch(ov, ts)
             pred = []
             for k, p in enumerate(truth):
                 ids = st_obs[k] if len(st_obs[k]) >= 2 else list(eyes)
-                cov = point_covariance(p, np.array([eyes[s] for s in ids]), sigma)
+                cov = point_covariance(p, np.array([eyes[s] for s in ids]), np.array([sigma[s] for s in ids]))
                 pred.append(math.sqrt(np.trace(cov)) if np.all(np.isfinite(cov)) else math.nan)
             entry.update({
                 "matched_track": tid, "epochs": len(rows), "rmse_m": rms,

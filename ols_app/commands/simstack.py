@@ -13,6 +13,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from ols_app.config.deployment import Deployment
 from ols_app.errors import OlsError
 from ols_app.link.transport import free_port_block
@@ -20,16 +22,35 @@ from ols_app.sim.clock import SimClock
 from ols_app.sim.scenario import Scenario, load_scenario
 
 
+def _believed(scenario: Scenario, path: Path) -> Deployment:
+    """The deployment in `path`, which must hold the scenario's stations at its frame origin."""
+    from ols_app.config.deployment import load_deployment
+
+    dep = load_deployment(path)
+    want = sorted(s.id for s in scenario.deployment.stations)
+    got = sorted(s.id for s in dep.stations)
+    if got != want:
+        raise OlsError(f"{path}: stations {got} differ from the scenario's {want}")
+    if not np.allclose(dep.frame.origin, scenario.deployment.frame.origin, atol=1e-9):
+        raise OlsError(f"{path}: its frame origin {tuple(dep.frame.origin)} is not the scenario's "
+                       f"{tuple(scenario.deployment.frame.origin)}")
+    return dep
+
+
 class SimStack:
     """Start with :meth:`start`, stop with :meth:`close` (no orphan processes)."""
 
     def __init__(self, scenario: Scenario | str | Path, scale: float = 0.5, fps: float = 10.0,
                  stations: list[str] | None = None, log_dir: Path | None = None, start_offset_s: float = 0.0,
-                 mode: str = "scan", record_dir: Path | None = None, overview_kwargs: dict | None = None):
+                 mode: str = "scan", record_dir: Path | None = None, overview_kwargs: dict | None = None,
+                 config: Path | None = None):
         self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
         self.scenario_path = Path(self.scenario.path) if getattr(self.scenario, "path", None) else Path(scenario)
         self.scale, self.fps, self.mode = scale, fps, mode
-        dep = self.scenario.deployment
+        # What the system believes: the scenario's deployment file, or `config` (e.g. the one the
+        # wizards corrected). The world always stands as the scenario's truth says.
+        self.config = Path(config) if config is not None else None
+        dep = self.scenario.deployment if config is None else _believed(self.scenario, self.config)
         ids = stations or [s.id for s in dep.stations]
         self.addresses = {sid: f"tcp://127.0.0.1:{free_port_block()}" for sid in ids}
         self.deployment: Deployment = dataclasses.replace(dep, stations=[
@@ -47,7 +68,8 @@ class SimStack:
         return [sys.executable, "-m", "ols_app.cli", "worker", "--scenario", str(self.scenario_path),
                 "--station", sid, "--address", self.addresses[sid], "--sim-time", repr(self.sim_time0),
                 "--anchor", repr(self.anchor), "--scale", repr(self.scale), "--fps", repr(self.fps),
-                "--mode", self.mode, "--parent-pid", str(os.getpid())]
+                "--mode", self.mode, "--parent-pid", str(os.getpid())] + \
+            (["--config", str(self.config)] if self.config is not None else [])
 
     def start_worker(self, sid: str) -> subprocess.Popen:
         out = subprocess.DEVNULL

@@ -9,7 +9,6 @@ marks it lost within 2 s and keeps tracking with the others; restarted, it rejoi
 the recording holds every observation the stations numbered (no gap in any session).
 Slow (about two and a half minutes, simulated = wall time); one run serves all checks.
 """
-import math
 import os
 import time
 from pathlib import Path
@@ -17,10 +16,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ols_app.commands.simrun import build_report, write_report
+from ols_app.commands.simrun import build_report, operator_select, write_report
 from ols_app.commands.simstack import SimStack
-from ols_app.engine import geodesy
-from ols_app.engine import kinematics as kin
 from ols_app.overview.recording import read_recording
 from ols_app.sim.scenario import load_scenario
 
@@ -49,29 +46,6 @@ def _wait(pred, timeout: float, step: float = 0.1):
     return None
 
 
-def _select_drone(stack, sc, station: str) -> str:
-    """What the operator does: slew the station at the drone, drag a box round it."""
-    ov = stack.overview
-    geom = stack.deployment.station(station).geometry
-    eye = ov.snapshot().stations[station].position_enu
-    pos, _ = sc.targets[0].state(stack.clock() + 1.5 - sc.start_utc)  # where it will be after the slew
-    az, el, _ = (float(x) for x in geodesy.enu_to_aer(pos - eye))
-    ov.goto(station, float(az), float(el))
-
-    def settled():
-        st = ov.snapshot().stations[station].status
-        return st is not None and st.mode == "manual" and abs(st.el - el) < 3e-3 and \
-            abs(((st.az - az + math.pi) % (2 * math.pi)) - math.pi) < 3e-3
-    assert _wait(settled, 15.0), "the station did not slew to the drone"
-    time.sleep(0.6)  # a status from after the slew
-    st = ov.snapshot().stations[station].status
-    cam = stack.deployment.station(station).camera
-    pos, _ = sc.targets[0].state(stack.clock() - sc.start_utc)
-    u, v = kin.world_to_pixel(geom, cam, st.pan, st.tilt, pos)
-    assert 40 < u < cam.width - 40 and 40 < v < cam.height - 40, (u, v)
-    return ov.select(station, (u - 16, v - 16, 32, 32))
-
-
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     logs = tmp_path_factory.mktemp("e2e_logs")
@@ -82,7 +56,7 @@ def run(tmp_path_factory):
     with stack:
         ov = stack.overview
         t0 = stack.clock()
-        out["target"] = _select_drone(stack, sc, "O")
+        out["target"] = operator_select(stack, "O", sc.targets[0])  # goto + a box on the drone
         t_sel = stack.clock()
 
         def fused():  # the selected target's track (a station's own scan may hold another)
