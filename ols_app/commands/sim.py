@@ -1,4 +1,5 @@
-"""`ols sim render`: what one station's camera sees in a scenario, with the truth beside it."""
+"""`ols sim render`: what one station's camera sees in a scenario, with the truth beside it
+(`ols sim run` and `ols sim wizards` live in simrun.py and simwizards.py)."""
 from __future__ import annotations
 
 import argparse
@@ -14,7 +15,7 @@ from ols_app.errors import ConfigError, OlsError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("sim", help="the simulated world: render station views",
+    p = sub.add_parser("sim", help="the simulated world: render station views, headless runs, the technician",
                        description="The simulated world that stands in for field hardware.")
     s = p.add_subparsers(dest="sim_command", metavar="SUBCOMMAND")
     r = s.add_parser(
@@ -37,6 +38,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     from ols_app.commands.simrun import add_run_parser
 
     add_run_parser(s)
+    from ols_app.commands.simwizards import add_wizards_parser
+
+    add_wizards_parser(s)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
 
 

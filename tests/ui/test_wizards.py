@@ -1,6 +1,6 @@
 """The deployment wizards driven on the simulator with the field errors of field_errors.toml
 (heading 10 mrad, level 5 mrad, roll 1°, azimuth and elevation offsets 5 mrad, PTU step
-scale 5e-4), through the real PTU and inclinometer drivers (wizard_access.py).
+scale 5e-4), through the real PTU and inclinometer drivers (ols_app.commands.wizard_sim_access).
 
 Clicks are real mouse clicks on the live view at the screen position of the pixel where
 the TRUE geometry shows the target (plus click noise), or the LED's blob centroid; the
@@ -25,15 +25,6 @@ import numpy as np
 import pytest
 from link_station import LinkStation, with_free_addresses
 from PySide6 import QtCore
-from wizard_access import (
-    SimStationAccess,
-    angle_wrap,
-    cross_marks,
-    facing_board,
-    level_stripe,
-    render_boards,
-    truth_pixel,
-)
 
 from ols_app.config.deployment import (
     StationSigmas,
@@ -55,6 +46,15 @@ from ols_app.ui.wizards.access import OverviewStationAccess
 from ols_app.ui.wizards.base import with_camera, with_geometry
 from ols_app.ui.wizards.calibration import CalibrationWizard
 from ols_app.ui.wizards.rectification import RectificationWizard
+from ols_app.commands.wizard_sim_access import (
+    SimStationAccess,
+    angle_wrap,
+    cross_marks,
+    facing_board,
+    level_stripe,
+    render_boards,
+    truth_pixel,
+)
 from ols_app.ui.wizards.stationing import FINE_ZOOM, StationingWizard
 
 ROOT = Path(__file__).resolve().parents[2]

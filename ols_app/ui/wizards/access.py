@@ -4,8 +4,9 @@ inclinometer readings, and the station's geometry and camera model.
 :class:`StationAccess` is the interface. :class:`OverviewStationAccess` reaches a running
 station through the overview back end (its latest preview and the ``goto`` command); it
 is thinner than a station's own devices: a preview is a scaled JPEG, and the link does
-not carry inclinometer readings. The simulator's implementation lives with the tests
-(the console never imports the simulator).
+not carry inclinometer readings. The simulator's implementation is
+:class:`ols_app.commands.wizard_sim_access.SimStationAccess`, for the simulated technician
+(``ols sim wizards``) and the tests; the console never imports it (nor the simulator).
 
 Angles are radians (pan clockwise, tilt up, the physical joint angles of
 docs/conventions.md), times UTC seconds of the exposure, pixels (u, v) of the image

@@ -1,5 +1,8 @@
 """The wizards' station access on the simulator, and the printed targets a technician sets up.
 
+For the simulated technician (``ols sim wizards``) and the tests only: the console never
+imports this module (it would pull the simulator into the operator's program).
+
 `SimStationAccess` drives one SimStation of ols_app.sim.world on a PAUSED SimClock: the
 real PTU driver talks to the station's PTU emulator over TCP and the real inclinometer
 driver reads its twin; the access steps the clock while a move runs or readings come in,
@@ -27,6 +30,9 @@ from ols_app.engine.camera_model import CameraModel
 from ols_app.errors import DeviceError
 from ols_app.sim.world import FrameTruth, SimStation
 from ols_app.ui.wizards.access import StationAccess
+
+__all__ = ["SimStationAccess", "Board", "facing_board", "render_boards", "level_stripe", "cross_marks",
+           "truth_pixel", "angle_wrap"]
 
 MOVE_STEP_S = 0.05  # simulated seconds per clock step while the PTU moves
 MOVE_LIMIT_S = 60.0
@@ -210,4 +216,5 @@ def truth_pixel(access: SimStationAccess, point: np.ndarray) -> np.ndarray:
 
 
 def angle_wrap(a: float) -> float:
+    """An angle difference (rad) wrapped into [-pi, pi)."""
     return (a + math.pi) % (2 * math.pi) - math.pi
