@@ -18,6 +18,10 @@ from ols_app.engine.handoff import rank_stations
 _log = logging.getLogger(__name__)
 
 RECENT_S = 1.5  # an observation this recent means the station sees the target
+# A track two stations fixed this recently is still a good position to cue by (bearing-only
+# updates since keep it on the remaining station's ray, and its range drifts slowly):
+# better than the ray alone, which a cued station has to search along.
+FIX_RECENT_S = 10.0
 
 
 class Tasker:
@@ -45,6 +49,7 @@ class Tasker:
         self._asked: dict[int, tuple[str, str]] = {}  # reply id -> (station, target) awaiting appearance
         self._cued: dict[tuple[str, str], float] = {}  # (station, target) -> time of the last cue
         self._refreshed: dict[tuple[str, str], float] = {}
+        self._fixed_at: dict[str, float] = {}  # target -> last time two or more stations fixed its track
         self.handoffs: list[dict] = []
         self._lock = threading.RLock()  # adopt() comes from the console's threads, step() from the link thread
 
@@ -117,6 +122,8 @@ class Tasker:
                 continue
             if self._unconfirmed(target, seeing, tracks, now) or self._above_ceiling(target, seeing, tracks):
                 continue
+            track = self._track_for(target, tracks)
+            self._fixed(target, track, now)  # notes when two stations last fixed it
             # stations searching for this target get the newest geometry about once a second
             refresh = [sid for sid, v in views.items()
                        if sid not in seeing and v.link == "up" and v.status is not None and v.status.mode == "cue"
@@ -127,13 +134,12 @@ class Tasker:
                           and now - self._cued.get((sid, target), -1e9) > self.cooldown_s]
             if not candidates and not refresh:
                 continue
-            track = self._track_for(target, tracks)
             for sid in refresh:
                 self._refreshed[(sid, target)] = now
-                self.ov.send(sid, "cue", target=target, **self._cue_geometry(target, track, per_station, seeing))
+                self.ov.send(sid, "cue", target=target, **self._cue_geometry(target, track, per_station, seeing, now))
             if not candidates:
                 continue
-            if track is not None and len(track.stations) >= 2:
+            if self._fixed(target, track, now):
                 ranked = rank_stations(track.position_enu, track.velocity_enu,
                                        {sid: (v.geometry, v.camera) for sid, v in views.items()},
                                        seeing=seeing, covariance=track.covariance)
@@ -187,10 +193,20 @@ class Tasker:
             self.ov.event(kind, station=sid, target=target)
         del self._latest[target]
 
-    def _cue_geometry(self, target: str, track, per_station: dict, seeing: set) -> dict:
-        """The newest geometry of a target for a cue: the fused track when there is one,
+    def _fixed(self, target: str, track, now: float) -> bool:
+        """Whether the target's track is a fix to cue by: two or more stations updated it
+        now or within FIX_RECENT_S (a station that lost the target is cued back by it)."""
+        if track is None:
+            return False
+        if len(track.stations) >= 2:
+            self._fixed_at[target] = now
+            return True
+        return now - self._fixed_at.get(target, -1e9) <= FIX_RECENT_S
+
+    def _cue_geometry(self, target: str, track, per_station: dict, seeing: set, now: float) -> dict:
+        """The newest geometry of a target for a cue: the fused track when there is a fix,
         else the bearing ray of a station that sees it."""
-        if track is not None and len(track.stations) >= 2:
+        if self._fixed(target, track, now):
             return {"position": track.position_enu.tolist(), "velocity": track.velocity_enu.tolist()}
         src = min(seeing)
         obs = per_station[src]

@@ -135,3 +135,20 @@ def test_a_track_above_the_ceiling_is_taken_for_cloud_and_released(stand_ins):
     assert _until(lambda: any(e["kind"] == "above_ceiling" for e in ov.snapshot().events), 8.0)
     for sid in ("O", "T1", "T2"):
         assert _until(lambda: any(c.args.get("reject") for c in st[sid].sent("mode")), 3.0), sid
+
+
+def test_a_station_that_lost_the_target_is_cued_back_by_the_recent_fix(stand_ins):
+    ov, st = stand_ins
+    ov.tasker.cooldown_s = 1.0
+    st["T1"].observe = TARGET
+    assert _until(lambda: any(e["kind"] == "discovered" for e in ov.snapshot().events), 5.0)
+    target = next(e["target"] for e in ov.snapshot().events if e["kind"] == "discovered")
+    st["O"].target, st["O"].observe = target, TARGET
+    assert _until(lambda: any({"O", "T1"} <= set(t.stations) for t in ov.snapshot().tracks), 8.0), "no fix"
+    first_ray_cues = len(st["O"].sent("cue"))
+    st["O"].observe = None  # O loses it: only T1's bearing updates the track now
+    assert _until(lambda: len(st["O"].sent("cue")) > first_ray_cues, 6.0), "O was not cued again"
+    again = st["O"].sent("cue")[-1]
+    # by the track's position (fixed a moment ago), not along T1's ray, which O would search
+    assert again.args.get("position") is not None and again.args.get("ray") is None
+    assert np.linalg.norm(np.asarray(again.args["position"]) - TARGET) < 5.0
