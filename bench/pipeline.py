@@ -93,7 +93,7 @@ def run(fuse_on_arrival: bool) -> dict:
     ov.close()
     lat = np.array(ov.fuse_latency)
     lat = lat[lat < 5.0]
-    errs = [np.linalg.norm(pos - truth(t - t0)) for t, _, pos, _ in ov.track_log if t - t0 > 2.0]
+    errs = [np.linalg.norm(pos - truth(t - t0)) for t, _, pos, *_ in ov.track_log if t - t0 > 2.0]
     arr = np.array([a - e for _, e, a in ov.arrivals])
     return {"median_ms": float(np.median(lat) * 1e3), "p99_ms": float(np.percentile(lat, 99) * 1e3),
             "epochs": int(lat.size), "link_median_ms": float(np.median(arr) * 1e3),

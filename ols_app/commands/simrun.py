@@ -138,8 +138,8 @@ def build_report(stack, sc, t0: float, t1: float) -> dict:
     targets = {}
     log = ov.track_log
     by_track: dict[str, list] = {}
-    for t, tid, pos, cov in log:
-        by_track.setdefault(tid, []).append((t, pos, cov))
+    for t, tid, pos, cov, seen in log:
+        by_track.setdefault(tid, []).append((t, pos, cov, seen))
     for target in sc.targets:
         best = None
         for tid, rows in by_track.items():
@@ -169,7 +169,21 @@ def build_report(stack, sc, t0: float, t1: float) -> dict:
                 ids = st_obs[k] if len(st_obs[k]) >= 2 else list(eyes)
                 cov = point_covariance(p, np.array([eyes[s] for s in ids]), np.array([sigma[s] for s in ids]))
                 pred.append(math.sqrt(np.trace(cov)) if np.all(np.isfinite(cov)) else math.nan)
+            # the epochs two or more stations' rays updated (the rest are bearing-only updates,
+            # whose reported error is large along the one ray): the precision of a fix
+            tri = np.array([len(r[3]) >= 2 for r in rows])
+            pred_tri = []
+            for k in np.nonzero(tri)[0]:
+                ids = [s for s in rows[k][3] if s in eyes]
+                cov = point_covariance(truth[k], np.array([eyes[s] for s in ids]), np.array([sigma[s] for s in ids]))
+                pred_tri.append(math.sqrt(np.trace(cov)) if np.all(np.isfinite(cov)) else math.nan)
             entry.update({
+                "triangulated_share": float(np.mean(tri)),
+                "rmse_triangulated_m": float(np.sqrt(np.mean(np.sum(err[tri] ** 2, axis=1)))) if tri.any() else None,
+                "median_error_triangulated_m": float(np.median(np.linalg.norm(err[tri], axis=1))) if tri.any() else None,
+                "predicted_sigma_triangulated_median_m": float(np.nanmedian(pred_tri))
+                if np.any(np.isfinite(pred_tri)) else None,
+                "nees_mean_triangulated": float(np.mean(nees[tri])) if tri.any() else None,
                 "matched_track": tid, "epochs": len(rows), "rmse_m": rms,
                 "rmse_h_m": float(np.sqrt(np.mean(np.sum(err[:, :2] ** 2, axis=1)))),
                 "rmse_v_m": float(np.sqrt(np.mean(err[:, 2] ** 2))),
@@ -225,6 +239,12 @@ def summary_text(report: dict) -> str:
             f"(h {t['rmse_h_m']:.2f}, v {t['rmse_v_m']:.2f}); reported 1-sigma {t['reported_sigma_median_m']:.2f} m; "
             f"predicted {t['predicted_sigma_median_m'] or float('nan'):.2f} m; NEES mean {t['nees_mean']:.2f} "
             f"({100 * t['nees_within_95']:.0f} % inside the 95 % bound); first fix after {t['time_to_first_fix_s']:.1f} s")
+        if t.get("rmse_triangulated_m") is not None:
+            lines.append(
+                f"    triangulated by 2+ stations in {100 * t['triangulated_share']:.0f} % of the epochs: RMSE "
+                f"{t['rmse_triangulated_m']:.2f} m, median error {t['median_error_triangulated_m']:.2f} m, predicted "
+                f"{t['predicted_sigma_triangulated_median_m'] or float('nan'):.2f} m, NEES mean "
+                f"{t['nees_mean_triangulated']:.2f}")
     for sid, s in report["stations"].items():
         lat = "" if s["latency_median_ms"] is None else \
             f", latency {s['latency_median_ms']:.0f} ms median / {s['latency_p99_ms']:.0f} ms p99"
@@ -243,10 +263,10 @@ def write_report(report: dict, stack, out: Path) -> None:
     data = stack.report_data
     with open(out / "tracks.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["t", "track", "e", "n", "u", "sigma_m"])
-        for t, tid, pos, cov in data["track_log"]:
+        w.writerow(["t", "track", "e", "n", "u", "sigma_m", "stations"])
+        for t, tid, pos, cov, seen in data["track_log"]:
             w.writerow([f"{t:.3f}", tid, f"{pos[0]:.3f}", f"{pos[1]:.3f}", f"{pos[2]:.3f}",
-                        f"{math.sqrt(np.trace(cov)):.3f}"])
+                        f"{math.sqrt(np.trace(cov)):.3f}", " ".join(seen)])
     with open(out / "observations.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["t", "station", "az_deg", "el_deg", "sigma_deg", "target", "seq"])
@@ -275,7 +295,7 @@ def _plots(report: dict, stack, out: Path) -> None:
         truth, _ = target.state(ts - sc.start_utc)
         ax.plot(truth[:, 0], truth[:, 1], "g-", lw=1, label=f"{target.id} truth")
     for tid in report["tracks"]:
-        rows = [(t, p, c) for t, i, p, c in data["track_log"] if i == tid]
+        rows = [(t, p, c) for t, i, p, c, _ in data["track_log"] if i == tid]
         if not rows:
             continue
         pts = np.array([r[1] for r in rows])

@@ -103,7 +103,8 @@ class Overview:
         self.observations: list[Observation] = []  # every observation received (for reports)
         self.keep_observations = True
         self.arrivals: list[tuple[str, float, float]] = []  # (station, exposure t, arrival t)
-        self.track_log: list[tuple[float, str, np.ndarray, np.ndarray]] = []  # (t, id, pos, cov 3x3)
+        # (t, id, pos, cov 3x3, the stations whose rays updated it: one = a bearing-only update)
+        self.track_log: list[tuple[float, str, np.ndarray, np.ndarray, tuple[str, ...]]] = []
         self.fuse_latency: collections.deque[float] = collections.deque(maxlen=10000)  # exposure -> track, s
         self.on_tracks: list[Callable[[list[TrackView]], None]] = []
 
@@ -496,7 +497,7 @@ class Overview:
             hist = self._history.setdefault(est.id, collections.deque(maxlen=HISTORY_POINTS))
             if not hist or est.t > hist[-1][0]:
                 hist.append((est.t, pos[0], pos[1], pos[2], math.sqrt(float(np.trace(cov)))))
-                self.track_log.append((est.t, est.id, pos.copy(), cov.copy()))
+                self.track_log.append((est.t, est.id, pos.copy(), cov.copy(), tuple(est.stations)))
                 self._record("/tracks", est.t, {"id": est.id, "t": est.t, "lat": lat, "lon": lon, "alt": alt,
                                                 "enu": pos.tolist(), "velocity": vel.tolist(),
                                                 "covariance": cov.tolist(), "stations": list(est.stations),
