@@ -49,7 +49,7 @@ class Tasker:
         self._asked: dict[int, tuple[str, str]] = {}  # reply id -> (station, target) awaiting appearance
         self._cued: dict[tuple[str, str], float] = {}  # (station, target) -> time of the last cue
         self._refreshed: dict[tuple[str, str], float] = {}
-        self._fixed_at: dict[str, float] = {}  # target -> last time two or more stations fixed its track
+        self._fixed_at: dict[str, tuple] = {}  # target -> (t, position, velocity, covariance) of its last fix
         self.handoffs: list[dict] = []
         self._lock = threading.RLock()  # adopt() comes from the console's threads, step() from the link thread
 
@@ -123,7 +123,7 @@ class Tasker:
             if self._unconfirmed(target, seeing, tracks, now) or self._above_ceiling(target, seeing, tracks):
                 continue
             track = self._track_for(target, tracks)
-            self._fixed(target, track, now)  # notes when two stations last fixed it
+            fix = self._fix(target, track, now)  # also notes when two stations last fixed it
             # stations searching for this target get the newest geometry about once a second
             refresh = [sid for sid, v in views.items()
                        if sid not in seeing and v.link == "up" and v.status is not None and v.status.mode == "cue"
@@ -136,17 +136,16 @@ class Tasker:
                 continue
             for sid in refresh:
                 self._refreshed[(sid, target)] = now
-                self.ov.send(sid, "cue", target=target, **self._cue_geometry(target, track, per_station, seeing, now))
+                self.ov.send(sid, "cue", target=target, **self._cue_geometry(fix, per_station, seeing))
             if not candidates:
                 continue
-            if self._fixed(target, track, now):
-                ranked = rank_stations(track.position_enu, track.velocity_enu,
-                                       {sid: (v.geometry, v.camera) for sid, v in views.items()},
-                                       seeing=seeing, covariance=track.covariance)
+            if fix is not None:
+                pos, vel, cov = fix
+                ranked = rank_stations(pos, vel, {sid: (v.geometry, v.camera) for sid, v in views.items()},
+                                       seeing=seeing, covariance=cov)
                 chosen = [r.station for r in ranked if r.score > 0 and r.station in candidates][: self.max_cued]
                 for sid in chosen:
-                    self._cue(sid, target, now, position=track.position_enu.tolist(),
-                              velocity=track.velocity_enu.tolist(), why="track")
+                    self._cue(sid, target, now, position=pos.tolist(), velocity=vel.tolist(), why="track")
             else:
                 src = min(seeing)
                 obs = per_station[src]
@@ -193,21 +192,28 @@ class Tasker:
             self.ov.event(kind, station=sid, target=target)
         del self._latest[target]
 
-    def _fixed(self, target: str, track, now: float) -> bool:
-        """Whether the target's track is a fix to cue by: two or more stations updated it
-        now or within FIX_RECENT_S (a station that lost the target is cued back by it)."""
-        if track is None:
-            return False
-        if len(track.stations) >= 2:
-            self._fixed_at[target] = now
-            return True
-        return now - self._fixed_at.get(target, -1e9) <= FIX_RECENT_S
+    def _fix(self, target: str, track, now: float):
+        """(position, velocity, covariance) to cue by, or None: the target's track when two
+        or more stations updated it, and for FIX_RECENT_S after (a station that lost the
+        target is cued back by it): the track as bearing-only updates keep it on the
+        remaining ray, or the last fix carried on at its velocity when there is no track."""
+        if track is not None and len(track.stations) >= 2:
+            self._fixed_at[target] = (now, track.position_enu.copy(), track.velocity_enu.copy(),
+                                      np.asarray(track.covariance, float).copy())
+            return track.position_enu, track.velocity_enu, track.covariance
+        last = self._fixed_at.get(target)
+        if last is None or now - last[0] > FIX_RECENT_S:
+            return None
+        if track is not None:
+            return track.position_enu, track.velocity_enu, track.covariance
+        t, pos, vel, cov = last
+        return pos + vel * (now - t), vel, cov
 
-    def _cue_geometry(self, target: str, track, per_station: dict, seeing: set, now: float) -> dict:
-        """The newest geometry of a target for a cue: the fused track when there is a fix,
-        else the bearing ray of a station that sees it."""
-        if self._fixed(target, track, now):
-            return {"position": track.position_enu.tolist(), "velocity": track.velocity_enu.tolist()}
+    def _cue_geometry(self, fix, per_station: dict, seeing: set) -> dict:
+        """The newest geometry of a target for a cue: its fix (:meth:`_fix`) when there is
+        one, else the bearing ray of a station that sees it."""
+        if fix is not None:
+            return {"position": np.asarray(fix[0]).tolist(), "velocity": np.asarray(fix[1]).tolist()}
         src = min(seeing)
         obs = per_station[src]
         d = np.asarray(geodesy.aer_to_enu(obs.az, obs.el, 1.0), float)
