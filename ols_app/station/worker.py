@@ -408,10 +408,15 @@ class StationWorker:
         return (det.u - side / 2, det.v - side / 2, side, side)
 
     # ------------------------------------------------------------------ cueing
-    def _start_cue(self, args: dict) -> None:
+    def _start_cue(self, args: dict) -> bool:
+        """Search for a cued target; False when the station already tracks that target (a
+        refresh of the cue sent before the overview heard of the lock must not end it)."""
+        if self.mode == "track" and self.tracker is not None and args.get("target") is not None \
+                and args.get("target") == self._target:
+            return False
         if self.mode == "cue" and self._cue is not None and args.get("target") == self._cue["target"]:
             self._refresh_cue(args)
-            return
+            return True
         reachable = self._cue_stares(args)
         self._cue = {"target": args.get("target"), "points": reachable, "i": 0, "t0": self.clock(),
                      "velocity": args.get("velocity"), "gate": self._cue_gate(args)}
@@ -424,6 +429,7 @@ class StationWorker:
         self._track = None
         self._set_mode("cue")
         self._go(reachable[0][1].pan, reachable[0][1].tilt)
+        return True
 
     def _refresh_cue(self, args: dict) -> None:
         """Newer geometry of the target searched for: the target has moved since the cue
@@ -630,7 +636,8 @@ class StationWorker:
             self._go(aimed.pan, aimed.tilt)
             return {"pan": aimed.pan, "tilt": aimed.tilt}
         if cmd.action == "cue":
-            self._start_cue(a)
+            if not self._start_cue(a):
+                return {"stares": 0, "tracking": True}
             return {"stares": len(self._cue["points"])}
         if cmd.action == "select":
             if self._last_image is None:

@@ -97,3 +97,22 @@ def test_a_rejected_track_is_not_taken_again(station):
     there = Detection(u=u + 0.3 * w, v=v, size_px=3.0, area_px=9, score=20.0, sigma_px=0.3,
                       box=(u + 0.3 * w - 2, v - 2, 4, 4), contrast=-20.0)
     assert worker._is_rejected(here) and not worker._is_rejected(there)
+
+
+def test_a_cue_for_the_target_it_already_tracks_does_not_end_the_track(station):
+    # the overview refreshes a cue once a second from the station's last status; a refresh
+    # that crosses the station's lock on the link must leave the lock alone
+    sc, world, sim, worker, client, _ = station
+    h, w = worker._shape
+    reply = client.command("select", box=[w / 2 - 8, h / 2 - 8, 16.0, 16.0], frame_id=0, target="A7", timeout=3.0)
+    assert reply.ok, reply.error
+    track_id = worker._track_id
+    az, el = math.radians(75.0), math.radians(12.0)
+    eye = worker.geom.position
+    point = (eye + 800.0 * geodesy.aer_to_enu(az, el, 1.0)).tolist()
+    reply = client.command("cue", target="A7", position=point, velocity=[0.0, 0.0, 0.0], timeout=3.0)
+    assert reply.ok and reply.result.get("tracking") is True
+    assert worker.mode == "track" and worker._track_id == track_id and worker.tracker is not None
+    reply = client.command("cue", target="A8", position=point, velocity=[0.0, 0.0, 0.0], timeout=3.0)
+    assert reply.ok and worker.mode == "cue"  # another target's cue still takes the station
+    client.command("mode", mode="idle", timeout=3.0)
