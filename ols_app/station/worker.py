@@ -205,8 +205,8 @@ class StationWorker:
         """Track what ``box`` holds. ``det``: the detection the box came from; its polarity
         and size tell the tracker what it is (a 2 px dark dot beside a dark cloud lane is
         otherwise ambiguous). ``loose``: an operator's box, centred on the target but maybe
-        several times its size: the strongest compact blob in its central half is taken
-        for the target when there is one (cloud edges elsewhere in the box can outshine a
+        several times its size: the compact blob nearest its centre, in its central half,
+        is taken for the target when there is one (cloud edges elsewhere in the box can outshine a
         2 px drone), else the box's content decides."""
         tracker, first = None, None
         x, y, w, h = (float(b) for b in box)
@@ -214,8 +214,9 @@ class StationWorker:
             inner = (x + w / 4, y + h / 4, w / 2, h / 2)
             blobs = [b for b in detect_blobs(image, k_sigma=5.0, region=inner, max_size_px=10.0)
                      if inner[0] <= b.u <= inner[0] + inner[2] and inner[1] <= b.v <= inner[1] + inner[3]]
-            if blobs:
-                det = blobs[0]
+            if blobs:  # the one nearest the box's centre: the operator centred the box on it
+                cx, cy = x + w / 2, y + h / 2
+                det = min(blobs, key=lambda b: (b.u - cx) ** 2 + (b.v - cy) ** 2)
                 box = self._box_for(det)
             else:
                 probe = LongTermTracker()
