@@ -22,7 +22,7 @@ from ols_app.overview.recording import read_recording
 from ols_app.sim.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
-# Opt-in (OLS_E2E=1, about 70 s): it passed 8 of the last 9 local runs (the ninth lost
+# Opt-in (OLS_E2E=1, about 70 s): it passed 5 of the last 6 local runs (the sixth lost
 # the drone on two stations for most of the run); a CI failure would keep everything from
 # landing, so it is not in the default suite yet (README, "Known limitations").
 pytestmark = pytest.mark.skipif(os.environ.get("OLS_E2E") != "1",
