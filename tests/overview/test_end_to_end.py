@@ -7,18 +7,20 @@ its bearing, and the fused track must lie within the precision the engine predic
 the geometry, with honest covariance. Then a worker is killed mid-run: the back end
 marks it lost within 2 s and keeps tracking with the others; restarted, it rejoins, and
 the recording holds every observation the stations numbered (no gap in any session).
-Slow (about two and a half minutes, simulated = wall time); one run serves all checks.
+About 70 s (simulated = wall time); one run (stack_run.py) serves all checks. The
+kill and restart checks also run in the default suite on a clear sky
+(test_worker_kill_restart.py), where the tracking itself is not in question.
 """
 import os
-import time
 from pathlib import Path
 
-import numpy as np
 import pytest
+from stack_run import (
+    check_killed_worker_lost_and_others_keep_tracking,
+    check_restarted_worker_rejoins_and_nothing_is_missing,
+    select_track_kill_restart,
+)
 
-from ols_app.commands.simrun import build_report, operator_select, write_report
-from ols_app.commands.simstack import SimStack
-from ols_app.overview.recording import read_recording
 from ols_app.sim.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -36,66 +38,11 @@ HANDOFF_WAIT_S = 90.0  # for a track two stations see, after the selection
 TRACK_S = 25.0  # then this long of fused track is measured
 
 
-def _wait(pred, timeout: float, step: float = 0.1):
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        got = pred()
-        if got:
-            return got
-        time.sleep(step)
-    return None
-
-
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    logs = tmp_path_factory.mktemp("e2e_logs")
-    rec = tmp_path_factory.mktemp("e2e_rec")
-    sc = load_scenario(SCENARIO)
-    stack = SimStack(sc, scale=1.0, fps=8.0, log_dir=logs, stations=STATIONS, record_dir=rec, start_offset_s=20.0)
-    out: dict = {"logs": logs, "rec": rec}
-    with stack:
-        ov = stack.overview
-        t0 = stack.clock()
-        out["target"] = operator_select(stack, "O", sc.targets[0])  # goto + a box on the drone
-        t_sel = stack.clock()
-
-        def fused():  # the selected target's track (a station's own scan may hold another)
-            return [t for t in ov.snapshot().tracks if len(t.stations) >= 2 and t.status == "confirmed"
-                    and out["target"] in (t.label, t.id)]
-        got = _wait(fused, HANDOFF_WAIT_S, 0.5)
-        out["fixed_after_s"] = None if not got else stack.clock() - t_sel
-        if got:
-            time.sleep(TRACK_S)
-        out["report"] = build_report(stack, sc, t0, stack.clock())
-        write_report(out["report"], stack, logs)  # report.md, plots and CSVs beside the workers' logs
-        if not got:
-            return out
-
-        # reliability: a worker killed mid-run, one of a track's three stations if it gets
-        # three (then two keep triangulating), else the cued one
-        three = _wait(lambda: [t for t in fused() if len(t.stations) >= 3], 40.0, 0.5)
-        track = (three or fused() or got)[0]
-        killed = next(s for s in sorted(track.stations, reverse=True) if s != "O")
-        out["killed"], out["three"] = killed, bool(three)
-        before = {t.id: t.t for t in ov.snapshot().tracks}
-        t_kill = time.monotonic()
-        stack.kill_worker(killed)
-        lost = _wait(lambda: ov.snapshot().stations[killed].link == "lost", 5.0, 0.05)
-        out["lost_after_s"] = time.monotonic() - t_kill if lost else None
-        time.sleep(1.0)
-        samples = []  # one fusion step may lack a station (frames are not simultaneous): sample a while
-        for _ in range(25):
-            samples += [(t.id, t.t, t.stations, t.position_enu.copy(), t.sigma_m) for t in ov.snapshot().tracks]
-            time.sleep(0.2)
-        out["after_kill"] = samples
-        out["before_kill"] = before
-        stack.start_worker(killed)
-        out["rejoined"] = _wait(lambda: ov.snapshot().stations[killed].link == "up", 30.0, 0.2) is not None
-        time.sleep(3.0)
-        out["missing"] = {sid: v.missing for sid, v in ov.snapshot().stations.items()}
-        out["counted"] = {sid: v.observations for sid, v in ov.snapshot().stations.items()}
-    out["sc"] = sc
-    return out
+    return select_track_kill_restart(load_scenario(SCENARIO), tmp_path_factory.mktemp("e2e_logs"),
+                                     tmp_path_factory.mktemp("e2e_rec"), STATIONS, scale=1.0, fps=8.0,
+                                     start_offset_s=20.0, handoff_wait_s=HANDOFF_WAIT_S, track_s=TRACK_S)
 
 
 def test_the_drone_is_selected_and_handed_off(run):
@@ -128,38 +75,8 @@ def test_track_within_predicted_precision_with_honest_covariance(run):
 
 
 def test_a_killed_worker_is_lost_within_2_s_and_the_others_keep_tracking(run):
-    assert run.get("lost_after_s") is not None, "the killed station was never marked lost"
-    assert run["lost_after_s"] <= 2.0
-    sc, killed = run["sc"], run["killed"]
-    kept = [s for s in run["after_kill"] if s[0] in run["before_kill"] and s[1] > run["before_kill"][s[0]]]
-    assert kept, "no track kept being updated after the kill"
-    tid = kept[0][0]
-    kept = [s for s in kept if s[0] == tid]
-    assert kept[-1][1] - kept[0][1] > 3.0  # updated all along
-    stations = set().union(*(s[2] for s in kept))
-    assert killed not in stations and stations
-    if run["three"]:  # two stations still triangulate: the track stays on the drone
-        assert len(stations) >= 2, stations
-        for _, t, _, pos, sigma in kept:
-            truth, _ = sc.targets[0].state(t - sc.start_utc)
-            assert np.linalg.norm(pos - truth) < 4.0 * max(sigma, 0.3)
+    check_killed_worker_lost_and_others_keep_tracking(run)
 
 
 def test_the_restarted_worker_rejoins_and_the_recording_misses_nothing(run):
-    assert run.get("rejoined"), "the restarted worker did not rejoin"
-    assert all(not m for m in run["missing"].values()), run["missing"]
-    files = sorted(Path(run["rec"]).glob("*.mcap"))
-    assert files
-    seqs: dict[tuple[str, str], list[int]] = {}
-    sessions: dict[str, set[str]] = {}
-    for f in files:
-        for topic, _t, msg in read_recording(f):
-            if topic.endswith("/observations"):
-                seqs.setdefault((msg["station"], msg["session"]), []).append(int(msg["seq"]))
-            elif topic.endswith("/status"):
-                sessions.setdefault(msg["station"], set()).add(msg["session"])
-    assert len(sessions[run["killed"]]) == 2, sessions  # before the kill and after the restart
-    for key, s in seqs.items():
-        assert sorted(s) == list(range(1, max(s) + 1)), f"{key}: gaps in the recorded observations"
-    for sid in STATIONS:  # and everything the back end handled was recorded
-        assert sum(len(v) for k, v in seqs.items() if k[0] == sid) == run["counted"][sid]
+    check_restarted_worker_rejoins_and_nothing_is_missing(run)
