@@ -131,8 +131,10 @@ def run(name: str, ds: Dataset) -> Outcome:
     return Outcome(ev.success_rate, ev.mean_centre_error, 1e3 * float(np.median(times)), ev.lost_frames)
 
 
-def loop_timing(n: int) -> tuple[float, float, float]:
-    """Median ms per 1280 x 960 frame: our tracker, SkyDetector.update, and both (same frames)."""
+def loop_timing(n: int, clock=time.perf_counter) -> tuple[float, float, float]:
+    """Median ms per 1280 x 960 frame: our tracker, SkyDetector.update, and both (same frames).
+    ``clock``: wall-clock by default; ``time.thread_time`` gives CPU time, which a shared
+    machine disturbs less."""
     seq = make_sequence(n_frames=n, target_px=3.0, cnr=5.0, pan_rate_px=2.0, seed=1)
     tracker, detector = LongTermTracker(), SkyDetector()
     u, v = seq.centres[0]
@@ -140,11 +142,11 @@ def loop_timing(n: int) -> tuple[float, float, float]:
     detector.update(seq.frames[0])
     t_trk, t_det = [], []
     for k in range(1, n):
-        t0 = time.perf_counter()
+        t0 = clock()
         detector.update(seq.frames[k], seq.homographies[k])
-        t1 = time.perf_counter()
+        t1 = clock()
         tracker.update(seq.frames[k], seq.homographies[k])
-        t2 = time.perf_counter()
+        t2 = clock()
         t_det.append(t1 - t0)
         t_trk.append(t2 - t1)
     both = np.array(t_det) + np.array(t_trk)
@@ -218,12 +220,13 @@ def main() -> None:
     for t in TRACKERS[1:]:
         print(f"  vs {t:10s}: success {succ['ours'] - succ[t]:+.3f}, time x{ms['ours'] / ms[t]:.3f}")
 
-    trk, det, both = loop_timing(args.sim)
     print()
-    print(f"1280x960 frame, one core (median): tracker {trk:.2f} ms, SkyDetector.update {det:.2f} ms, "
-          f"detect+track {both:.2f} ms; target <= {TIME_TARGET_MS:g} ms: "
-          f"tracker {'met' if trk <= TIME_TARGET_MS else 'NOT met'}, "
-          f"detect+track {'met' if both <= TIME_TARGET_MS else 'NOT met'}")
+    for label, clock in (("wall", time.perf_counter), ("CPU", time.thread_time)):
+        trk, det, both = loop_timing(args.sim, clock)
+        print(f"1280x960 frame, one core (median, {label}): tracker {trk:.2f} ms, SkyDetector.update {det:.2f} ms, "
+              f"detect+track {both:.2f} ms; target <= {TIME_TARGET_MS:g} ms: "
+              f"tracker {'met' if trk <= TIME_TARGET_MS else 'NOT met'}, "
+              f"detect+track {'met' if both <= TIME_TARGET_MS else 'NOT met'}")
     cap = f", clips capped at {args.max_frames} frames" if args.max_frames else ""
     print(f"bench time {time.perf_counter() - start:.0f} s{cap}")
 

@@ -72,6 +72,46 @@ def matched_filter(r: F32, dst: F32 | None = None) -> F32:
     return cv2.sepFilter2D(r, cv2.CV_32F, BINOMIAL, BINOMIAL, dst=dst, borderType=cv2.BORDER_REPLICATE)
 
 
+def _area_mean(a: F32, rows: int, cols: int) -> F32:
+    """``cv2.resize(a, (cols, rows), interpolation=cv2.INTER_AREA)`` of a float32 image,
+    in two passes (the area weights are separable): rows first (a plain mean of whole
+    rows when they divide evenly), then columns on the few rows left. About three times
+    faster than one pass when the column factor is not a whole number."""
+    h, w = a.shape
+    if h % rows == 0:
+        f = h // rows
+        tall = a.reshape(rows, f, w).sum(axis=1, dtype=np.float32)
+        tall *= np.float32(1.0 / f)
+    else:
+        tall = cv2.resize(a, (w, rows), interpolation=cv2.INTER_AREA)
+    if cols == w:
+        return tall
+    return cv2.resize(tall, (cols, rows), interpolation=cv2.INTER_AREA)
+
+
+def _large_median(a: NDArray[Any]) -> Any:
+    """``np.median(a)`` of a large array (no NaN), the same value in about half the time:
+    the order statistics are selected among the values between two quantiles of a
+    sample (about 0.2 % of them) instead of among all."""
+    v = a.ravel()
+    n = v.size
+    if n < 2048:
+        return np.median(v)
+    ks = [n // 2] if n % 2 else [n // 2 - 1, n // 2]
+    sample = np.sort(v[::32])
+    m = sample.size
+    spread = 3.0 * math.sqrt(m)
+    lo = sample[max(int(m * 0.5 - spread), 0)]
+    hi = sample[min(int(m * 0.5 + spread), m - 1)]
+    below = int(np.count_nonzero(v < lo))
+    inside = v[(v >= lo) & (v <= hi)]
+    idx = [k - below for k in ks]
+    if idx[0] < 0 or idx[-1] >= inside.size:  # the sample missed: select among all
+        return np.median(v)
+    part = np.partition(inside, idx)[idx]
+    return part[0] if len(part) == 1 else np.mean(part)
+
+
 def clipped_chi2_mean(clip_sigma: float) -> float:
     """E[min(z^2, c^2)] for a standard normal z: the winsorised squared significance."""
     c2 = clip_sigma**2
@@ -199,9 +239,12 @@ class SkyBackground:
         # candidates' pixel ranges in each: the model starts from their per-pixel median
         self._warm: list[tuple[NDArray[Any], NDArray[np.float64] | None, list[PixelRange]]] = []
         self._mask_u8: NDArray[np.uint8] | None = None  # 1 on the sky, when given
+        self._mask_seen: NDArray[np.uint8] | None = None  # the mask _sky_cells was made from
         self._sky_cells: NDArray[np.float32] | None = None  # fraction of sky per cell
-        self._texture: NDArray[np.float32] | None = None  # |Laplacian| of the blocks' mean
+        # per frame: the mean's texture round the blocks asked about (textured())
+        self._texture: dict[Any, Any] | None = None
         self._mean_noise2 = 1.0  # the mean's noise variance per pixel, in units of the frame's
+        self._spare: F32 | None = None  # the mean's second buffer (warps alternate between them)
         self._spread: NDArray[np.float32] | None = None  # the variance significance is against
 
     @property
@@ -337,13 +380,17 @@ class SkyBackground:
             if new.any():
                 # cells entering the view start from a cautious deviation (their
                 # neighbours' or twice the typical, the larger) and learn fast (update)
-                level = np.float32(2.0 * float(np.median(self.var)))
+                level = np.float32(2.0 * float(_large_median(self.var)))
                 self.var[new] = np.maximum(self.var[new], level)
 
     def _warp(self, h: NDArray[np.float64]) -> None:
         assert self.shape is not None and self.mean is not None and self.var is not None and self.age is not None
         rows, cols = self.shape
-        self.mean = cv2.warpPerspective(self.mean, h, (cols, rows), flags=cv2.INTER_LINEAR,
+        # into the spare buffer, which then swaps with the mean (no fresh frame-sized array)
+        spare = self._spare if self._spare is not None and self._spare.shape == self.mean.shape \
+            else np.empty_like(self.mean)
+        self._spare = self.mean
+        self.mean = cv2.warpPerspective(self.mean, h, (cols, rows), dst=spare, flags=cv2.INTER_LINEAR,
                                         borderMode=cv2.BORDER_REPLICATE)
         ch, cw = self.cells
         hs = scaled_homography(h, cw / cols, ch / rows)
@@ -387,8 +434,11 @@ class SkyBackground:
         assert self.shape is not None
         m = mask.view(np.uint8)
         self._mask_u8 = m
+        if self._sky_cells is not None and self._mask_seen is not None and np.array_equal(m, self._mask_seen):
+            return  # the same mask as the last frame's (a station's changes when the view turns)
         ch, cw = self.cells
         self._sky_cells = cv2.resize(m.astype(np.float32), (cw, ch), interpolation=cv2.INTER_AREA)
+        self._mask_seen = m.copy()
 
     def significance(self, image: NDArray[Any]) -> tuple[F32, F32, F32]:
         """(residual, filtered residual, squared significance) of the frame (H, W float32
@@ -396,13 +446,13 @@ class SkyBackground:
         of the cell's own and its neighbours' variance (``spread_cells``)."""
         assert self.mean is not None and self.var is not None and self.age is not None
         r, rf, z2 = self._r, self._rf, self._z2
-        cv2.subtract(image, self.mean, dst=r, dtype=cv2.CV_32F)
+        np.subtract(image, self.mean, out=r)
         self.sharpen = 0.0
         if self.moving:
             # every warp of the mean blurs it a little (bilinear resampling): predict the
             # frame from the mean less kappa times its Laplacian, kappa fitted to the frame
             # (least squares on a sparse grid: the blur's half-variance, px^2)
-            lap = cv2.Laplacian(self.mean, cv2.CV_32F, ksize=1)
+            lap = cv2.Laplacian(self.mean, cv2.CV_32F, dst=self._tmp, ksize=1)
             ls, rs = lap[::4, ::4].ravel(), r[::4, ::4].ravel()
             den = float(ls @ ls)
             if den > 0.0:
@@ -422,8 +472,16 @@ class SkyBackground:
         self._texture = None
         rows, cols = self.shape  # type: ignore[misc]
         cv2.multiply(rf, rf, dst=z2)
-        cv2.multiply(z2, cv2.resize(np.float32(1.0) / spread, (cols, rows), interpolation=cv2.INTER_NEAREST),
-                     dst=z2)
+        inv = np.float32(1.0) / spread
+        if rows % self.cell_px == 0 and cols % self.cell_px == 0:
+            # a cell's rows share one row of 1 / spread: multiply the frame, seen as (cell
+            # rows, cell_px, cols), by that row (contiguous inner loop, no full-size array)
+            cp = self.cell_px
+            z3 = z2.reshape(rows // cp, cp, cols)
+            np.multiply(z3, np.repeat(inv, cp, axis=1)[:, None, :], out=z3)
+        else:
+            cv2.resize(inv, (cols, rows), dst=self._tmp, interpolation=cv2.INTER_NEAREST)
+            cv2.multiply(z2, self._tmp, dst=z2)
         return r, rf, z2
 
     def _flatten(self, r: F32) -> None:
@@ -434,13 +492,13 @@ class SkyBackground:
         rows, cols = r.shape
         bh, bw = max(1, rows // _FLATTEN_PX), max(1, cols // _FLATTEN_PX)
         if self._mask_u8 is None:
-            small = cv2.resize(r, (bw, bh), interpolation=cv2.INTER_AREA)
+            src = r
         else:  # off the sky (the ground's texture, compression noise) counts as none
-            small = cv2.resize(cv2.multiply(r, self._mask_u8, dtype=cv2.CV_32F), (bw, bh),
-                               interpolation=cv2.INTER_AREA)
+            src = cv2.multiply(r, self._mask_u8, dst=self._tmp, dtype=cv2.CV_32F)
+        small = _area_mean(src, bh, bw)
         if min(bh, bw) >= 5:
             small = cv2.medianBlur(small, 5)
-        cv2.subtract(r, cv2.resize(small, (cols, rows), interpolation=cv2.INTER_LINEAR), dst=r)
+        cv2.subtract(r, cv2.resize(small, (cols, rows), dst=self._tmp, interpolation=cv2.INTER_LINEAR), dst=r)
 
     def candidates(self, k_sigma: float) -> NDArray[np.uint8]:
         """uint8 mask (255) of the pixels whose significance exceeds k_sigma (after
@@ -484,19 +542,16 @@ class SkyBackground:
             cv2.accumulateWeighted(image, self.mean, max(1.0 / (float(age.flat[0]) + 1.0), alpha))
         else:
             # the young cells (entering the view) faster, the rest at the window's rate
-            rate_cells = self._young_rate(age, alpha)
             rois = self._young_rois(young)
             saved_y = [self.mean[r0:r1, c0:c1].copy() for c0, r0, c1, r1 in rois]
             cv2.accumulateWeighted(image, self.mean, alpha)
             for (c0, r0, c1, r1), old in zip(rois, saved_y):
-                a = self._expand(rate_cells, c0, r0, c1, r1)
+                a = self._rate_px(age, alpha, c0, r0, c1, r1)
                 self.mean[r0:r1, c0:c1] = old + a * (image[r0:r1, c0:c1].astype(np.float32) - old)
-        if hold:
-            # a target's pixels learn at hold_factor of their rate
-            rate_cells = self._young_rate(age, alpha) * np.float32(self.hold_factor)
-            for (c0, r0, c1, r1), old in zip(hold, saved):
-                rate = self._expand(rate_cells, c0, r0, c1, r1)
-                self.mean[r0:r1, c0:c1] = old + rate * (image[r0:r1, c0:c1].astype(np.float32) - old)
+        # a target's pixels learn at hold_factor of their rate
+        for (c0, r0, c1, r1), old in zip(hold, saved):
+            rate = self._rate_px(age, alpha, c0, r0, c1, r1) * np.float32(self.hold_factor)
+            self.mean[r0:r1, c0:c1] = old + rate * (image[r0:r1, c0:c1].astype(np.float32) - old)
 
         self._mean_noise2 = (1.0 - alpha) ** 2 * self._mean_noise2 + alpha * alpha
         for c0, r0, c1, r1, sign in inpaint:
@@ -533,9 +588,12 @@ class SkyBackground:
         else:
             # cells that entered the view since the model started learn at 1 / age until
             # they are searched; none before age 1
-            fast = np.maximum(np.float32(1.0) / np.maximum(age, np.float32(1.0)), np.float32(alpha))
-            a_v = np.where(age >= self.min_age_frames, np.float32(alpha),
-                           np.where(age >= 1.0, fast, np.float32(0.0))).astype(np.float32)
+            # (the young cells are few: along the edges while the unit turns)
+            a_v = np.full(age.shape, np.float32(alpha), np.float32)
+            young_v = age < self.min_age_frames
+            age_y = age[young_v]
+            fast = np.maximum(np.float32(1.0) / np.maximum(age_y, np.float32(1.0)), np.float32(alpha))
+            a_v[young_v] = np.where(age_y >= 1.0, fast, np.float32(0.0))
             self.var = self.var * (np.float32(1.0) - a_v) + a_v * est
         np.add(age, np.float32(1.0), out=age)
         self.frames += 1
@@ -581,6 +639,16 @@ class SkyBackground:
         """Per-cell learning rate of the mean: 1 / (age + 1), at least alpha."""
         return np.maximum(np.float32(1.0) / (age + np.float32(1.0)), np.float32(alpha))
 
+    def _rate_px(self, age: F32, alpha: float, c0: int, r0: int, c1: int, r1: int) -> F32:
+        """The mean's learning rate (:meth:`_young_rate`) at the pixels of the range (c0, r0,
+        c1, r1), from the cells it covers only."""
+        cr0, cr1 = self._row_cell[r0], self._row_cell[r1 - 1] + 1
+        cc0, cc1 = self._col_cell[c0], self._col_cell[c1 - 1] + 1
+        sub = self._young_rate(age[cr0:cr1, cc0:cc1], alpha)
+        rows = np.bincount(self._row_cell[r0:r1] - cr0, minlength=cr1 - cr0)
+        cols = np.bincount(self._col_cell[c0:c1] - cc0, minlength=cc1 - cc0)
+        return np.repeat(np.repeat(sub, rows, axis=0), cols, axis=1)
+
     def _young_rois(self, cells: NDArray[np.bool_], slab: int = 48, gap: int = 8) -> list[PixelRange]:
         """Pixel ranges covering the True cells: per slab of cell rows, one range per run of
         columns holding True cells (runs closer than ``gap`` cells merged). Cells entering
@@ -613,14 +681,6 @@ class SkyBackground:
         r1 = int(np.searchsorted(self._row_cell, yr[-1], side="right"))
         return c0, r0, c1, r1
 
-    def _expand(self, cells: NDArray[Any], c0: int, r0: int, c1: int, r1: int) -> NDArray[Any]:
-        """Per-cell values (the whole grid) as pixels of the range (c0, r0, c1, r1)."""
-        cr0, cr1 = self._row_cell[r0], self._row_cell[r1 - 1] + 1
-        cc0, cc1 = self._col_cell[c0], self._col_cell[c1 - 1] + 1
-        rows = np.bincount(self._row_cell[r0:r1] - cr0, minlength=cr1 - cr0)
-        cols = np.bincount(self._col_cell[c0:c1] - cc0, minlength=cc1 - cc0)
-        return np.repeat(np.repeat(cells[cr0:cr1, cc0:cc1], rows, axis=0), cols, axis=1)
-
     # ------------------------------------------------------------------ queries
     def _cell(self, u: float, v: float) -> tuple[int, int]:
         assert self.shape is not None
@@ -647,22 +707,44 @@ class SkyBackground:
         assert self.mean is not None and self.shape is not None
         rows, cols = self.shape
         if self._texture is None:
-            bh, bw = max(1, rows // _TEXTURE_PX), max(1, cols // _TEXTURE_PX)
-            small = cv2.resize(self.mean, (bw, bh), interpolation=cv2.INTER_AREA)
-            lap = np.abs(cv2.Laplacian(small, cv2.CV_32F, ksize=1, borderType=cv2.BORDER_REPLICATE))
-            self._texture = lap
+            self._texture = {}
             assert self.var is not None
             self._quiet_var = float(np.percentile(self.var[::4, ::4], 25.0))
         spread = self.var if self._spread is None else self._spread
         if spread[self._cell(u, v)] > _CLUTTER_VAR * self._quiet_var:
             return True  # clutter: the residual round it varies well beyond the quiet sky's
-        bh, bw = self._texture.shape
+        bh, bw = max(1, rows // _TEXTURE_PX), max(1, cols // _TEXTURE_PX)
         iu = min(max(int(u * bw / cols), 0), bw - 1)
         iv = min(max(int(v * bh / rows), 0), bh - 1)
-        win = self._texture[max(iv - 1, 0):iv + 2, max(iu - 1, 0):iu + 2]
+        peak = self._texture.get((iv, iu))
+        if peak is None:
+            peak = self._texture[(iv, iu)] = self._texture_peak(iv, iu, bh, bw)
         # a block's mean has 1/64 of a pixel's noise variance, the 5-point Laplacian 20 times that
         lap_sigma = math.sqrt(20.0 * self._mean_noise2) / _TEXTURE_PX
-        return bool(float(win.max()) > (factor + 3.5 * lap_sigma) * self.pixel_sigma(u, v))
+        return bool(peak > (factor + 3.5 * lap_sigma) * self.pixel_sigma(u, v))
+
+    def _texture_peak(self, iv: int, iu: int, bh: int, bw: int) -> float:
+        """Largest absolute Laplacian (border replicated) of the mean's bh x bw block means
+        over the 3 x 3 blocks round block (iv, iu). When the blocks tile the frame the
+        block means are taken round it only (5 x 5 blocks: a few tracks need a few
+        blocks, not the frame); else from the whole grid, once a frame."""
+        assert self.mean is not None and self._texture is not None
+        rows, cols = self.mean.shape
+        p = _TEXTURE_PX
+        if rows == bh * p and cols == bw * p:
+            b0, b1 = max(iv - 2, 0), min(iv + 3, bh)
+            a0, a1 = max(iu - 2, 0), min(iu + 3, bw)
+            small = cv2.resize(self.mean[b0 * p:b1 * p, a0 * p:a1 * p], (a1 - a0, b1 - b0),
+                               interpolation=cv2.INTER_AREA)
+        else:
+            small = self._texture.get("grid")
+            if small is None:
+                small = self._texture["grid"] = cv2.resize(self.mean, (bw, bh), interpolation=cv2.INTER_AREA)
+            b0, a0 = 0, 0
+        # the Laplacian at the 3 x 3 blocks sees their neighbours only, all in ``small``
+        lap = cv2.Laplacian(small, cv2.CV_32F, ksize=1, borderType=cv2.BORDER_REPLICATE)
+        win = lap[max(iv - 1, 0) - b0:min(iv + 2, bh) - b0, max(iu - 1, 0) - a0:min(iu + 2, bw) - a0]
+        return float(np.abs(win).max())
 
     def filtered_sigma(self, u: float, v: float) -> float:
         """Deviation (DN) of the filtered residual at pixel (u, v) (its cell's own)."""

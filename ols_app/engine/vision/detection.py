@@ -37,6 +37,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field, fields
+from collections.abc import Callable
 from typing import Any
 
 import cv2
@@ -187,13 +188,16 @@ class _Component:
     elongation: float
 
 
-def _components(mask: NDArray[np.uint8], z2: F32, rf: F32, max_count: int) -> list[_Component]:
+def _components(mask: NDArray[np.uint8], z2: F32, rf: F32, max_count: int,
+                reject: Callable[[int, int, int, int, int], bool] | None = None) -> list[_Component]:
     """Connected blobs (8-connected) of a sparse uint8 mask, strongest first, at most
     max_count.
 
     Labelling the whole frame costs milliseconds; the few candidate pixels are grouped in
     16 x 16 cells first and only the groups' bounding boxes are labelled, isolated groups
-    before crowded ones."""
+    before crowded ones. ``reject(c0, r0, cols, rows, area)`` True: a blob the caller
+    will drop on its box and area alone; it is left out (not measured) unless it counts
+    in which max_count are kept."""
     pts = cv2.findNonZero(mask)
     if pts is None:
         return []
@@ -218,8 +222,9 @@ def _components(mask: NDArray[np.uint8], z2: F32, rf: F32, max_count: int) -> li
     np.maximum.at(gmax, glab[pts[:, 1] >> _GROUP_SHIFT, pts[:, 0] >> _GROUP_SHIFT], z2[pts[:, 1], pts[:, 0]])
     crowded = stats[1:, cv2.CC_STAT_AREA] > 4
     order = np.lexsort((-gmax[1:], crowded)) + 1
-    out: list[_Component] = []
+    out: list[Any] = []  # _Component, or the arguments of _component for a rejected one
     side = 1 << _GROUP_SHIFT
+    skipped = False
     for g in order:
         if len(out) >= max_count:
             break
@@ -229,29 +234,45 @@ def _components(mask: NDArray[np.uint8], z2: F32, rf: F32, max_count: int) -> li
         sub = mask[y0:y1, x0:x1]
         m, labels, st, _ = cv2.connectedComponentsWithStats(sub, connectivity=8)
         zsub = z2[y0:y1, x0:x1]
-        for i in range(1, m):
-            cx, cy, cw, chh, area = (int(a) for a in st[i])
-            lab = labels[cy:cy + chh, cx:cx + cw] == i
-            zz = np.where(lab, zsub[cy:cy + chh, cx:cx + cw], -1.0)
-            k = int(np.argmax(zz))
-            pv, pu = divmod(k, cw)
-            pu, pv = pu + cx + x0, pv + cy + y0
-            sign = 1.0 if rf[pv, pu] >= 0.0 else -1.0
-            elong = 1.0
-            if area >= 5:
-                yy, xx = np.nonzero(lab)
-                xx = xx - xx.mean()
-                yy = yy - yy.mean()
-                sxx, syy, sxy = float(xx @ xx) / area, float(yy @ yy) / area, float(xx @ yy) / area
-                # eigenvalues of the pixels' 2x2 covariance (a pixel adds 1/12 per axis)
-                tr, det = sxx + syy, sxx * syy - sxy * sxy
-                disc = math.sqrt(max(tr * tr / 4.0 - det, 0.0))
-                lo, hi = tr / 2.0 - disc + 1.0 / 12.0, tr / 2.0 + disc + 1.0 / 12.0
-                elong = math.sqrt(hi / lo)
-            out.append(_Component(pu, pv, sign * math.sqrt(float(zz.flat[k])), area,
-                                  cx + x0, cy + y0, cw, chh, elong))
+        for i, (cx, cy, cw, chh, area) in enumerate(st[1:m].tolist(), start=1):
+            args = (labels, zsub, rf, i, cx, cy, cw, chh, area, x0, y0)
+            if reject is not None and reject(cx + x0, cy + y0, cw, chh, area):
+                out.append(args)
+                skipped = True
+            else:
+                out.append(_component(*args))
+    if skipped:
+        if len(out) > max_count:
+            # the rejected ones count in which max_count are the strongest
+            out = [c if isinstance(c, _Component) else _component(*c) for c in out]
+        else:
+            out = [c for c in out if isinstance(c, _Component)]
     out.sort(key=lambda c: -abs(c.peak_z))
     return out[:max_count]
+
+
+def _component(labels: NDArray[np.int32], zsub: F32, rf: F32, i: int, cx: int, cy: int, cw: int, chh: int,
+               area: int, x0: int, y0: int) -> _Component:
+    """Component i of ``labels`` (a group's box at x0, y0 of the frame; its box cx, cy,
+    cw, chh within the group's): peak, signed peak significance, elongation."""
+    lab = labels[cy:cy + chh, cx:cx + cw] == i
+    zz = np.where(lab, zsub[cy:cy + chh, cx:cx + cw], -1.0)
+    k = int(np.argmax(zz))
+    pv, pu = divmod(k, cw)
+    pu, pv = pu + cx + x0, pv + cy + y0
+    sign = 1.0 if rf[pv, pu] >= 0.0 else -1.0
+    elong = 1.0
+    if area >= 5:
+        yy, xx = np.nonzero(lab)
+        xx = xx - xx.mean()
+        yy = yy - yy.mean()
+        sxx, syy, sxy = float(xx @ xx) / area, float(yy @ yy) / area, float(xx @ yy) / area
+        # eigenvalues of the pixels' 2x2 covariance (a pixel adds 1/12 per axis)
+        tr, det = sxx + syy, sxx * syy - sxy * sxy
+        disc = math.sqrt(max(tr * tr / 4.0 - det, 0.0))
+        lo, hi = tr / 2.0 - disc + 1.0 / 12.0, tr / 2.0 + disc + 1.0 / 12.0
+        elong = math.sqrt(hi / lo)
+    return _Component(pu, pv, sign * math.sqrt(float(zz.flat[k])), area, cx + x0, cy + y0, cw, chh, elong)
 
 
 def _measure(comp: _Component, r: F32, rf: F32, sigma_pixel: float, score: float) -> Detection | None:
@@ -279,9 +300,17 @@ def _measure(comp: _Component, r: F32, rf: F32, sigma_pixel: float, score: float
     inv2 = 1.0 / (2.0 * sw * sw)
     cu, cv_ = float(pu), float(pv)
     ok = False
+    # both 1-D weights in one pass: the x then the y coordinates, each less its centre
+    nx = xv.size
+    xy = np.concatenate([xv, yv])
+    is_x = np.arange(xy.size) < nx
     for _ in range(10):
-        gx = np.exp(-((xv - cu) ** 2) * inv2)
-        gy = np.exp(-((yv - cv_) ** 2) * inv2)
+        g = np.where(is_x, cu, cv_)
+        np.subtract(xy, g, out=g)
+        np.square(g, out=g)
+        g *= -inv2
+        np.exp(g, out=g)
+        gx, gy = g[:nx], g[nx:]
         col = gy @ win  # sum over rows, per column
         row = win @ gx  # sum over columns, per row
         s = float(col @ gx)
@@ -338,13 +367,25 @@ def _local_contrast(img: NDArray[Any], u: int, v: int, r_in: int) -> float:
                            (v - r_in + 1, v + r_in, u + r_in, u + r_out + 1)):  # right
         y0, y1, x0, x1 = max(y0, 0), min(y1, rows), max(x0, 0), min(x1, cols)
         if y1 > y0 and x1 > x0:
-            sides.append(float(img[y0:y1, x0:x1].mean()))
-    ring = float(np.median(sides)) if sides else 0.0
+            # the exact sum of the grey levels over the count, as numpy's mean
+            # (a fraction of its per-call cost)
+            sides.append(cv2.sumElems(img[y0:y1, x0:x1])[0] / ((y1 - y0) * (x1 - x0)))
+    ring = _median(sides) if sides else 0.0
     c0, c1 = max(u - 1, 0), min(u + 2, cols)
     d0, d1 = max(v - 1, 0), min(v + 2, rows)
     k = _BINOMIAL_2D[d0 - v + 1:d1 - v + 1, c0 - u + 1:c1 - u + 1]
     centre = float((img[d0:d1, c0:c1] * k).sum() / k.sum())
     return centre - ring
+
+
+def _median(values: list[float]) -> float:
+    """np.median of a few floats (the same arithmetic: the middle one, or the mean of
+    the middle two)."""
+    s = sorted(values)
+    n = len(s)
+    if n % 2:
+        return s[n // 2]
+    return (s[n // 2 - 1] + s[n // 2]) / 2.0
 
 
 _BINOMIAL_2D = np.outer([0.25, 0.5, 0.25], [0.25, 0.5, 0.25])
@@ -368,18 +409,23 @@ def _in_frame(comp: _Component, image: NDArray[Any], mean: F32, rf: F32, fractio
 
 def _shape_ok(comp: _Component, min_area: int, max_size: float, max_elong: float,
               shape: tuple[int, int] | None = None, border: int = 0) -> bool:
-    if comp.area < min_area:
-        return False
-    if shape is not None and (comp.c0 <= border or comp.r0 <= border
-                              or comp.c0 + comp.cols >= shape[1] - border
-                              or comp.r0 + comp.rows >= shape[0] - border):
-        # cut by the image's edge or close to it (a cloud drifting in grows from there)
-        return False
-    if 2.0 * math.sqrt(comp.area / math.pi) > max_size * 1.5:  # threshold area of a big blob
-        return False
-    if max(comp.cols, comp.rows) > 2.0 * max_size:
+    if _box_rejected(comp.c0, comp.r0, comp.cols, comp.rows, comp.area, min_area, max_size, shape, border):
         return False
     return comp.elongation <= max_elong
+
+
+def _box_rejected(c0: int, r0: int, cols: int, rows: int, area: int, min_area: int, max_size: float,
+                  shape: tuple[int, int] | None = None, border: int = 0) -> bool:
+    """True when a blob's box and area alone fail :func:`_shape_ok`."""
+    if area < min_area:
+        return True
+    if shape is not None and (c0 <= border or r0 <= border or c0 + cols >= shape[1] - border
+                              or r0 + rows >= shape[0] - border):
+        # cut by the image's edge or close to it (a cloud drifting in grows from there)
+        return True
+    if 2.0 * math.sqrt(area / math.pi) > max_size * 1.5:  # threshold area of a big blob
+        return True
+    return max(cols, rows) > 2.0 * max_size
 
 
 # ---------------------------------------------------------------------- spatial detector
@@ -444,7 +490,10 @@ def detect_blobs(
     if mask is not None:
         cand[~mask[b0:b1, a0:a1]] = 0
     out = []
-    for comp in _components(cand, z2, rf, max_count * 4):
+    def reject(c0: int, r0: int, cols: int, rows: int, area: int) -> bool:
+        return _box_rejected(c0, r0, cols, rows, area, min_area_px, max_size_px)
+
+    for comp in _components(cand, z2, rf, max_count * 4, reject):
         if not _shape_ok(comp, min_area_px, max_size_px, max_elongation):
             continue
         sig = math.sqrt(max(float(var[comp.peak_v, comp.peak_u]), floor_var) / FILTER_VARIANCE_GAIN)
@@ -557,6 +606,8 @@ class SkyDetector:
         self.background.reset()
         self._tracks: list[_Track] = []
         self._candidates: list[Detection] = []
+        self._mask_seen: NDArray[np.bool_] | None = None  # the mask _mask_eroded was made from
+        self._mask_eroded: NDArray[np.uint8] | None = None
         self.frames = 0
 
     @property
@@ -671,7 +722,12 @@ class SkyDetector:
         if mask is not None:
             cv2.multiply(cand, mask.view(np.uint8), dst=cand)
         out = []
-        for comp in _components(cand, z2, rf, cfg.max_candidates * 2):
+        shape = image.shape
+
+        def reject(c0: int, r0: int, cols: int, rows: int, area: int) -> bool:
+            return _box_rejected(c0, r0, cols, rows, area, cfg.min_area_px, cfg.max_size_px, shape, cfg.border_px)
+
+        for comp in _components(cand, z2, rf, cfg.max_candidates * 2, reject):
             if not _shape_ok(comp, cfg.min_area_px, cfg.max_size_px, cfg.max_elongation, image.shape,
                              cfg.border_px):
                 continue
@@ -690,9 +746,15 @@ class SkyDetector:
 
     def _in_mask(self, dets: list[Detection], mask: NDArray[np.bool_]) -> list[Detection]:
         m = self.config.mask_margin_px
+        if not dets:
+            return dets
         if m > 0:
-            mask_u8 = cv2.erode(mask.view(np.uint8), np.ones((2 * m + 1, 2 * m + 1), np.uint8),
-                                borderType=cv2.BORDER_CONSTANT, borderValue=1)
+            # the eroded mask is kept while the mask stays the same (it changes when the view turns)
+            if self._mask_seen is None or not np.array_equal(mask, self._mask_seen):
+                self._mask_eroded = cv2.erode(mask.view(np.uint8), np.ones((2 * m + 1, 2 * m + 1), np.uint8),
+                                              borderType=cv2.BORDER_CONSTANT, borderValue=1)
+                self._mask_seen = mask.copy()
+            mask_u8 = self._mask_eroded
         else:
             mask_u8 = mask.view(np.uint8)
         rows, cols = mask.shape
@@ -711,16 +773,24 @@ class SkyDetector:
         q = np.array([[t.u + t.vu, t.v + t.vv] for t in self._tracks])
         o = np.array([[t.u0, t.v0] for t in self._tracks])
         wp, wq, wo = warp_points(h, p), warp_points(h, q), warp_points(h, o)
-        for t, a, b, c in zip(self._tracks, wp, wq, wo):
-            if np.all(np.isfinite(a)) and np.all(np.isfinite(b)) and np.all(np.isfinite(c)):
-                t.u, t.v = float(a[0]), float(a[1])
-                t.vu, t.vv = float(b[0] - a[0]), float(b[1] - a[1])
-                t.u0, t.v0 = float(c[0]), float(c[1])
-            if t.path:
-                pts = warp_points(h, np.array([[x, y] for _, x, y in t.path]))
-                if np.all(np.isfinite(pts)):
-                    t.path = deque(((f, float(x), float(y)) for (f, _, _), (x, y) in zip(t.path, pts)),
-                                   maxlen=t.path.maxlen)
+        finite = (np.isfinite(wp).all(axis=1) & np.isfinite(wq).all(axis=1) & np.isfinite(wo).all(axis=1)).tolist()
+        for t, a, b, c, ok in zip(self._tracks, wp.tolist(), wq.tolist(), wo.tolist(), finite):
+            if ok:
+                t.u, t.v = a[0], a[1]
+                t.vu, t.vv = b[0] - a[0], b[1] - a[1]
+                t.u0, t.v0 = c[0], c[1]
+        # every track's path through one warp
+        paths = [t for t in self._tracks if t.path]
+        if not paths:
+            return
+        allp = warp_points(h, np.array([[x, y] for t in paths for _, x, y in t.path]))
+        k = 0
+        for t in paths:
+            pts = allp[k:k + len(t.path)]
+            k += len(t.path)
+            if np.all(np.isfinite(pts)):
+                t.path = deque(((f, float(x), float(y)) for (f, _, _), (x, y) in zip(t.path, pts.tolist())),
+                               maxlen=t.path.maxlen)
 
     def _textured(self, t: _Track) -> bool:
         """True when the background round the track has structure (a cloud, an edge)."""
