@@ -24,9 +24,9 @@ from stack_run import (
 from ols_app.sim.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
-# Opt-in (OLS_E2E=1, about 70 s): it passed 5 of the last 6 local runs (the sixth lost
-# the drone on two stations for most of the run); a CI failure would keep everything from
-# landing, so it is not in the default suite yet (README, "Known limitations").
+# Opt-in (OLS_E2E=1, about 70 s): it passed 7 of the last 11 local runs (README,
+# "Benchmarks", says why the others failed); a CI failure would keep everything from
+# landing, so it is not in the default suite yet.
 pytestmark = pytest.mark.skipif(os.environ.get("OLS_E2E") != "1",
                                 reason="end-to-end run on the simulated deployment: set OLS_E2E=1")
 SCENARIO = ROOT / "resources" / "scenarios" / "default.toml"
