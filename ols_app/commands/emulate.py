@@ -8,6 +8,7 @@ It prints where it listens (host:port or the pty path) and the URI to give a dri
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import threading
 
@@ -25,6 +26,11 @@ def _run_ptu(args: argparse.Namespace, stop: threading.Event | None = None, out=
         raise ConfigError(f"--port must be 0..65535 (0 = any free port), got {port}")
     if args.baud is not None and args.baud <= 0:
         raise ConfigError(f"--baud must be a positive rate such as 9600, got {args.baud}")
+    if threading.current_thread() is threading.main_thread():
+        # Ctrl-C (SIGINT) stops it even when the parent left SIGINT ignored or blocked, as a
+        # shell does for a job started with `&` and as some libraries do in their process
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     emu = PtuEmulator(profile, pty=args.pty, tcp_port=port, seed=args.seed, baud=args.baud,
                       pan_sign=args.pan_sign, tilt_sign=args.tilt_sign)
     emu.start()

@@ -45,6 +45,24 @@ def test_emulate_prints_where_it_listens_and_stops_on_ctrl_c(where, profile):
             proc.communicate()
 
 
+def test_ctrl_c_stops_it_even_when_started_with_sigint_ignored():
+    # a shell starts a `&` job with SIGINT ignored; the emulator still stops on it
+    proc = subprocess.Popen([sys.executable, "-c", LAUNCH, "emulate", "ptu", "--port", "0"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        assert "listening on" in proc.stdout.readline()
+        proc.stdout.readline()
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=10)
+        assert proc.returncode == 0, err
+        assert "emulator stopped" in out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
 def test_emulate_rejects_a_bad_port():
     proc = start("--port", "70000")
     _, err = proc.communicate(timeout=20)
