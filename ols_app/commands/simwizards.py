@@ -227,6 +227,7 @@ def _rectify(hands: _Hands, acc: Any, out: Path, rng: np.random.Generator) -> No
         facing_board,
         level_stripe,
         render_boards,
+        ruler_marks,
         truth_pixel,
     )
 
@@ -276,11 +277,7 @@ def _rectify(hands: _Hands, acc: Any, out: Path, rng: np.random.Generator) -> No
         wiz.go_to(wiz.elevation_step)
         wiz.refresh()
         es = wiz.elevation_step
-        local_o = true.local_to_world.T @ (eye - true.position)
-        local_d = true.local_to_world.T @ d
-        horiz = math.hypot(local_d[0], local_d[1])
-        marks = [(dist, local_o[2] + (dist / horiz) * local_d[2] + rng.normal(0.0, RULER_READ_SIGMA_M))
-                 for dist in RULERS_M]
+        marks = ruler_marks(true, eye, d, RULERS_M, rng, RULER_READ_SIGMA_M)
         hands.press(wiz, es.record_button)
         es.front_d.setValue(marks[0][0])
         es.front_h.setValue(marks[0][1])

@@ -210,6 +210,19 @@ def cross_marks(x0: float, y0: float, arm: float, width: float):
         ((np.abs(y - y0) < width / 2) & (np.abs(x - x0) < arm))
 
 
+def ruler_marks(true_geometry, eye: np.ndarray, direction: np.ndarray, distances, rng: np.random.Generator,
+                sigma_m: float) -> list[tuple[float, float]]:
+    """(distance, height) of the marks a technician reads on levelled rulers standing
+    ``distances`` m out (horizontally): where the TRUE crosshair ray (from ``eye`` along
+    ``direction``, world frame) meets them, in the station's level frame, plus reading
+    noise of ``sigma_m``."""
+    local_o = true_geometry.local_to_world.T @ (eye - true_geometry.position)
+    local_d = true_geometry.local_to_world.T @ direction
+    horiz = math.hypot(local_d[0], local_d[1])
+    return [(float(dist), float(local_o[2] + (dist / horiz) * local_d[2] + rng.normal(0.0, sigma_m)))
+            for dist in distances]
+
+
 def truth_pixel(access: SimStationAccess, point: np.ndarray) -> np.ndarray:
     """Where the last frame (its TRUE pose) shows a world point, px."""
     return access.sim.renderer.project(access.sim.last_frame.pose, np.asarray(point, float))

@@ -24,6 +24,13 @@ def start(*args):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+def _stops_on_ctrl_c(proc) -> None:
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=10)
+    assert proc.returncode == 0, err
+    assert "emulator stopped" in out
+
+
 @pytest.mark.parametrize("where, profile", [(["--port", "0"], D46_70), (["--pty"], D46_17)])
 def test_emulate_prints_where_it_listens_and_stops_on_ctrl_c(where, profile):
     proc = start("--profile", profile.name.lower(), *where)
@@ -35,10 +42,7 @@ def test_emulate_prints_where_it_listens_and_stops_on_ctrl_c(where, profile):
         with PtuD46(uri, poll_hz=0) as ptu:
             res = profile.pan_resolution * math.pi / 648000.0
             assert ptu.limits.pan.max_position == pytest.approx(profile.pan_max * res)
-        proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=10)
-        assert proc.returncode == 0, err
-        assert "emulator stopped" in out
+        _stops_on_ctrl_c(proc)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -53,10 +57,7 @@ def test_ctrl_c_stops_it_even_when_started_with_sigint_ignored():
     try:
         assert "listening on" in proc.stdout.readline()
         proc.stdout.readline()
-        proc.send_signal(signal.SIGINT)
-        out, err = proc.communicate(timeout=10)
-        assert proc.returncode == 0, err
-        assert "emulator stopped" in out
+        _stops_on_ctrl_c(proc)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -53,6 +53,7 @@ from ols_app.commands.wizard_sim_access import (
     facing_board,
     level_stripe,
     render_boards,
+    ruler_marks,
     truth_pixel,
 )
 from ols_app.ui.wizards.stationing import FINE_ZOOM, StationingWizard
@@ -488,11 +489,7 @@ def test_rectification_roll_azimuth_offset_and_elevation(qtbot, tmp_path):
             wiz.go_to(wiz.elevation_step)
             wiz.refresh()
             es = wiz.elevation_step
-            local_o = true.local_to_world.T @ (eye - true.position)
-            local_d = true.local_to_world.T @ d
-            horiz = math.hypot(local_d[0], local_d[1])
-            rng = np.random.default_rng(5)
-            marks = [(dist, local_o[2] + (dist / horiz) * local_d[2] + rng.normal(0.0, 0.3e-3)) for dist in (4.0, 9.0)]
+            marks = ruler_marks(true, eye, d, (4.0, 9.0), np.random.default_rng(5), 0.3e-3)
             es.record_button.click()
             es.front_d.setValue(marks[0][0])
             es.front_h.setValue(marks[0][1])
