@@ -58,7 +58,6 @@ class WorkerOptions:
     settle_rad: float = math.radians(0.05)  # scan: the PTU has arrived when this close
     cue_dwell_s: float = 2.5
     stare_detect_frames: int = 12  # frames a stare keeps after the detector's warm-up
-    cue_persist_frames: int = 4  # frames running a still blob in a cue's gate must be seen
     move_timeout_s: float = 8.0  # a slew not finished by then is commanded again
     cue_timeout_s: float = 40.0
     track_box_min_px: float = 9.0
@@ -536,73 +535,14 @@ class StationWorker:
         point, _ = cue["points"][cue["i"]]
         pred = kin.world_to_pixel(self.geom, self.camera, *self._angles, point)
         det = self._pick_cued(pred)
-        if det is None:
-            det = self._persistent_cued()
-            if det is not None:
-                _log.info("station %s: cue %s: a still blob at (%.1f, %.1f), score %.1f", self.id, cue["target"],
-                          det.u, det.v, det.score)
         if det is not None:
             self._start_track(self._last_image, self._box_for(det), t, target=cue["target"], det=det)
             self._cue = None
             return
         if t - self._settled_at >= self._stare_dwell(self.options.cue_dwell_s):
-            cue["blobs"] = []
             cue["i"] = (cue["i"] + 1) % len(cue["points"])
             _, a = cue["points"][cue["i"]]
             self._go(a.pan, a.tilt)
-
-    def _persistent_cued(self) -> Detection | None:
-        """A blob where the cue says, seen in ``cue_persist_frames`` frames of a stare at
-        one place (the unit stands still): the sky detector's background model absorbs a
-        target that moves slowly across the sky or hovers (it is in the background from
-        the first frame of the stare), the single-frame blob detector does not. Only
-        inside the cue's gate, where it is a strong hint, and only sharp blobs clear of
-        the frame's edge and the skyline."""
-        cue = self._cue
-        gate = cue["gate"]
-        if gate["points"] is None or self._last_image is None:
-            return None
-        uv = kin.world_to_pixel(self.geom, self.camera, *self._angles, gate["points"])
-        uv = uv[np.all(np.isfinite(uv), axis=1)]
-        h, w = self._last_image.shape[:2]
-        g = gate["min_px"]
-        if not len(uv):
-            return None
-        x0, y0 = max(0.0, float(uv[:, 0].min()) - g), max(0.0, float(uv[:, 1].min()) - g)
-        x1, y1 = min(float(w), float(uv[:, 0].max()) + g), min(float(h), float(uv[:, 1].max()) + g)
-        if x1 - x0 < 4 or y1 - y0 < 4:
-            return None
-        ray = bool(gate.get("ray"))
-        # along a ray (a 1-D hint: cloud texture lies on it too) only a strong blob on clear sky
-        min_score = self.options.auto_track_score if ray else self.options.cue_track_score
-        blobs = [b for b in detect_blobs(self._last_image, k_sigma=5.0, region=(x0, y0, x1 - x0, y1 - y0),
-                                         max_size_px=12.0, mask=self._mask)
-                 if b.score >= min_score and self._interior(b) and self._gate_distance(b) <= g
-                 and not self._is_rejected(b) and (not ray or self._clear_sky_around(b))]
-        seen = cue.setdefault("blobs", [])
-        now = []
-        for b in blobs:
-            near = [c for c in seen if math.hypot(c[0].u - b.u, c[0].v - b.v) <= 2.0 + 0.5 * b.size_px]
-            n = 1 + max((c[1] for c in near), default=0)
-            now.append((b, n))
-        cue["blobs"] = now
-        ready = [c for c in now if c[1] >= self.options.cue_persist_frames]
-        return max(ready, key=lambda c: c[0].score)[0] if ready else None
-
-    def _clear_sky_around(self, det: Detection, half: int = 15) -> bool:
-        """Whether the sky round a blob is clear: the spread of the pixels in a ring round
-        it (beyond twice its size) is the camera's noise, not a cloud's texture."""
-        img = self._last_image
-        h, w = img.shape[:2]
-        u, v = int(round(det.u)), int(round(det.v))
-        if not (half <= u < w - half and half <= v < h - half):
-            return False
-        crop = img[v - half:v + half + 1, u - half:u + half + 1].astype(np.float32)
-        yy, xx = np.mgrid[-half:half + 1, -half:half + 1]
-        ring = crop[(xx * xx + yy * yy) > (2.0 * max(det.size_px, 2.0)) ** 2]
-        noise = float(np.median(np.abs(np.diff(crop, axis=1)))) * 1.4826 / math.sqrt(2.0)
-        spread = 1.4826 * float(np.median(np.abs(ring - np.median(ring))))
-        return spread <= 1.5 * max(noise, 0.5)
 
     def _pick_cued(self, predicted_uv: np.ndarray) -> Detection | None:
         """The detection that best fits the cue: near the predicted pixel (or the projected
