@@ -120,9 +120,9 @@ def operator_select(stack, station: str, target, lead_s: float = 1.5, settle_s: 
     cam = sc.deployment.station(station).camera.scaled(stack.scale)
     pos, _ = target.state(stack.clock() - sc.start_utc)
     u, v = (float(x) for x in kin.world_to_pixel(sc.true_geometry(station), cam, float(pan), float(tilt), pos))
-    if not (16 < u < cam.width - 16 and 16 < v < cam.height - 16):
-        raise OlsError(f"operator: {target.id} is not in {station}'s picture after the slew (pixel {u:.0f}, {v:.0f})")
     half = 16.0
+    if not (half < u < cam.width - half and half < v < cam.height - half):
+        raise OlsError(f"operator: {target.id} is not in {station}'s picture after the slew (pixel {u:.0f}, {v:.0f})")
     return ov.select(station, (u - half, v - half, 2 * half, 2 * half))
 
 
@@ -163,20 +163,16 @@ def build_report(stack, sc, t0: float, t1: float) -> dict:
             sensor = AngularBudget.from_parts(pixel_sigma_px=opts.pixel_sigma_px, angle_per_pixel=cam.angle_per_pixel
                                               / stack.scale, ptu_resolution=opts.ptu_resolution).total
             sigma = {s: math.hypot(sensor, dep.pointing_sigma(s)) for s in eyes}
+            def predicted(point, ids) -> float:  # the Cramer-Rao 1-sigma of a fix by these stations
+                cov = point_covariance(point, np.array([eyes[s] for s in ids]), np.array([sigma[s] for s in ids]))
+                return math.sqrt(np.trace(cov)) if np.all(np.isfinite(cov)) else math.nan
+
             st_obs = _stations_per_epoch(ov, ts)
-            pred = []
-            for k, p in enumerate(truth):
-                ids = st_obs[k] if len(st_obs[k]) >= 2 else list(eyes)
-                cov = point_covariance(p, np.array([eyes[s] for s in ids]), np.array([sigma[s] for s in ids]))
-                pred.append(math.sqrt(np.trace(cov)) if np.all(np.isfinite(cov)) else math.nan)
+            pred = [predicted(p, st_obs[k] if len(st_obs[k]) >= 2 else list(eyes)) for k, p in enumerate(truth)]
             # the epochs two or more stations' rays updated (the rest are bearing-only updates,
             # whose reported error is large along the one ray): the precision of a fix
             tri = np.array([len(r[3]) >= 2 for r in rows])
-            pred_tri = []
-            for k in np.nonzero(tri)[0]:
-                ids = [s for s in rows[k][3] if s in eyes]
-                cov = point_covariance(truth[k], np.array([eyes[s] for s in ids]), np.array([sigma[s] for s in ids]))
-                pred_tri.append(math.sqrt(np.trace(cov)) if np.all(np.isfinite(cov)) else math.nan)
+            pred_tri = [predicted(truth[k], [s for s in rows[k][3] if s in eyes]) for k in np.nonzero(tri)[0]]
             entry.update({
                 "triangulated_share": float(np.mean(tri)),
                 "rmse_triangulated_m": float(np.sqrt(np.mean(np.sum(err[tri] ** 2, axis=1)))) if tri.any() else None,
