@@ -5,7 +5,7 @@ holding 25 targets at once, one per (diameter, CNR) pair of 1, 2, 3, 5, 10 px an
 contrast-to-noise ratio 3, 4, 5, 7, 10 (the CNR definition is the sequences module's: the
 peak of the noise-free target over the per-pixel noise deviation). Targets are dark
 (daylight) in half the runs and bright (thermal) in the other half, and move at
-0.3-1.5 px/frame in random directions; in the panning runs the pan-tilt unit turns at
+0.3-1.5 px/frame in random directions (``--speed``); in the panning runs the pan-tilt unit turns at
 1 or 2 px/frame and the targets move with it. Runs differ in cloud cover and pattern.
 
 - Pd: fraction of the frames (after the first 10) in which a CONFIRMED detection lies
@@ -25,7 +25,7 @@ peak of the noise-free target over the per-pixel noise deviation). Targets are d
   frames (25 targets each) and on a sequence holding one target (as a station sees one);
   wall-clock and the process's CPU time (the machine may be shared).
 
-Run: ``python bench/detection.py [--frames 240] [--runs 6] [--mog2]``
+Run: ``python bench/detection.py [--frames 240] [--runs 6] [--speed 0.3,1.5] [--mog2]``
 """
 from __future__ import annotations
 
@@ -168,15 +168,16 @@ def _centroids(mask: np.ndarray, max_count: int = 3000) -> np.ndarray:
     return cents[keep].astype(float)
 
 
-def make_run(seed: int, cover: float, pan: float, polarity: int, frames: int) -> SkyScene:
-    """25 targets on a 5 x 5 grid (size x CNR), jittered, moving."""
+def make_run(seed: int, cover: float, pan: float, polarity: int, frames: int,
+             speeds: tuple[float, float] = (0.3, 1.5)) -> SkyScene:
+    """25 targets on a 5 x 5 grid (size x CNR), jittered, moving at ``speeds`` px/frame."""
     rng = np.random.default_rng([seed, 0xBE7C])
     specs = []
     xs = np.linspace(0.12, 0.88, len(CNRS)) * WIDTH
     ys = np.linspace(0.12, 0.88, len(SIZES)) * HEIGHT
     for i, size in enumerate(SIZES):
         for j, cnr in enumerate(CNRS):
-            speed = rng.uniform(0.3, 1.5)
+            speed = rng.uniform(*speeds)
             ang = rng.uniform(0, 2 * math.pi)
             vel = (pan + speed * math.cos(ang), speed * math.sin(ang))
             # start so that the target is at its grid point halfway through the run
@@ -256,15 +257,23 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=240, help="frames per run (30 per second)")
     parser.add_argument("--runs", type=int, default=len(RUNS))
+    parser.add_argument("--speed", default="0.3,1.5", help="targets' speed range, px/frame (0.1,0.3: a distant "
+                        "drone crossing a wide field of view at 3-9 px/s)")
     parser.add_argument("--mog2", action="store_true", help="also run OpenCV's MOG2 on the still runs (slow)")
     args = parser.parse_args()
+    try:
+        speeds = tuple(float(x) for x in args.speed.split(","))
+        if len(speeds) != 2 or not 0 <= speeds[0] <= speeds[1]:
+            raise ValueError
+    except ValueError:
+        parser.error(f"--speed: give LO,HI px/frame with 0 <= LO <= HI, got {args.speed!r}")
     cv2.setNumThreads(1)
     ours, base, mog = Tally(), Tally(), Tally()
     times_still: list[float] = []
     times_pan: list[float] = []
     start = time.perf_counter()
     for seed, cover, pan, polarity in RUNS[:args.runs]:
-        scene = make_run(seed, cover, pan, polarity, args.frames)
+        scene = make_run(seed, cover, pan, polarity, args.frames, speeds)
         det, fd = SkyDetector(), FrameDifference()
         mg = Mog2() if (args.mog2 and pan == 0.0) else None
         prev = [np.zeros((0, 2))] * 3

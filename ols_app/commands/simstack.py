@@ -43,10 +43,11 @@ class SimStack:
     def __init__(self, scenario: Scenario | str | Path, scale: float = 0.5, fps: float = 10.0,
                  stations: list[str] | None = None, log_dir: Path | None = None, start_offset_s: float = 0.0,
                  mode: str = "scan", record_dir: Path | None = None, overview_kwargs: dict | None = None,
-                 config: Path | None = None):
+                 config: Path | None = None, log_level: str = "INFO"):
         self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
         self.scenario_path = Path(self.scenario.path) if getattr(self.scenario, "path", None) else Path(scenario)
         self.scale, self.fps, self.mode = scale, fps, mode
+        self.log_level = log_level
         # What the system believes: the scenario's deployment file, or `config` (e.g. the one the
         # wizards corrected). The world always stands as the scenario's truth says.
         self.config = Path(config) if config is not None else None
@@ -68,7 +69,7 @@ class SimStack:
         return [sys.executable, "-m", "ols_app.cli", "worker", "--scenario", str(self.scenario_path),
                 "--station", sid, "--address", self.addresses[sid], "--sim-time", repr(self.sim_time0),
                 "--anchor", repr(self.anchor), "--scale", repr(self.scale), "--fps", repr(self.fps),
-                "--mode", self.mode, "--parent-pid", str(os.getpid())] + \
+                "--mode", self.mode, "--parent-pid", str(os.getpid()), "--log-level", self.log_level] + \
             (["--config", str(self.config)] if self.config is not None else [])
 
     def start_worker(self, sid: str) -> subprocess.Popen:

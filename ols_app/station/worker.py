@@ -540,6 +540,12 @@ class StationWorker:
             self._cue = None
             return
         if t - self._settled_at >= self._stare_dwell(self.options.cue_dwell_s):
+            if _log.isEnabledFor(logging.DEBUG):
+                near = sorted((self._gate_distance(d), d.score) for d in self._detections)[:3]
+                _log.debug("station %s: cue stare %d/%d at %.0f m, %d detections, nearest (px, score) %s",
+                           self.id, cue["i"] + 1, len(cue["points"]),
+                           float(np.linalg.norm(point - self.geom.position)), len(self._detections),
+                           [(round(m, 1), round(s, 1)) for m, s in near])
             cue["i"] = (cue["i"] + 1) % len(cue["points"])
             _, a = cue["points"][cue["i"]]
             self._go(a.pan, a.tilt)

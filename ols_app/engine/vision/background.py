@@ -694,7 +694,7 @@ class SkyBackground:
         assert self.age is not None
         return float(self.age[self._cell(u, v)])
 
-    def textured(self, u: float, v: float, factor: float = 0.5) -> bool:
+    def textured(self, u: float, v: float, factor: float = 0.5, clutter: bool = True) -> bool:
         """True when the mean has structure round pixel (u, v) (a cloud, its edge, the
         horizon), or the residual's deviation there (spread over the cells round it) is
         well above the quiet quarter of the sky's; or the largest absolute Laplacian of
@@ -703,15 +703,19 @@ class SkyBackground:
         times the Laplacian's deviation from the mean's own noise (larger just after the
         start, a median of a few frames, and while the unit turns, a shorter window).
         Clear sky is smooth over blocks; a target's faint trace in the mean is well under
-        the noise."""
+        the noise. ``clutter=False`` judges the mean's structure only."""
         assert self.mean is not None and self.shape is not None
         rows, cols = self.shape
         if self._texture is None:
             self._texture = {}
             assert self.var is not None
-            self._quiet_var = float(np.percentile(self.var[::4, ::4], 25.0))
+            spread = self.var if self._spread is None else self._spread
+            # the quiet quarter of the spread itself: a cell's spread is the largest of the
+            # variances round it, so the quiet sky's own cells' sit ~2x lower and a young
+            # estimate's scatter (or a slow target's own residual) passed for clutter
+            self._quiet_var = float(np.percentile(spread[::4, ::4], 25.0))
         spread = self.var if self._spread is None else self._spread
-        if spread[self._cell(u, v)] > _CLUTTER_VAR * self._quiet_var:
+        if clutter and spread[self._cell(u, v)] > _CLUTTER_VAR * self._quiet_var:
             return True  # clutter: the residual round it varies well beyond the quiet sky's
         bh, bw = max(1, rows // _TEXTURE_PX), max(1, cols // _TEXTURE_PX)
         iu = min(max(int(u * bw / cols), 0), bw - 1)

@@ -100,7 +100,8 @@ class DetectorConfig:
       the background under it is redrawn and held one window; not while the unit turns,
       when clutter the resampled mean blurs sits still as well): cloud features the mean
       lags behind sit still, targets rarely do. On clear sky five positions suffice (a speed
-      four times its uncertainty) and half ``move_px``; over clouds 1.5 times ``move_rate_px`` (over ten positions for a
+      four times its uncertainty) and half ``move_px``, and with the camera still half
+      ``move_rate_px``; over clouds 1.5 times ``move_rate_px`` (over ten positions for a
       blob wider than 5 px). When ``wind_tracks`` or more candidates over clouds have a
       velocity and most of them move alike, their median is the clouds' drift; a
       candidate moving with it is not confirmed.
@@ -698,7 +699,10 @@ class SkyDetector:
         for t in self._tracks:
             # the blobs of the last warm-up frame, and those followed through it (a slow
             # target spends most of the warm-up on the same few pixels)
-            if (t.det is None and t.hits < self.config.confirm_m) or not t.path or bg.textured(t.u, t.v):
+            # (the mean's structure only: the deviation, a few frames old, is not yet a
+            # fair judge of clutter, and a slow target's own residual raises it)
+            if (t.det is None and t.hits < self.config.confirm_m) or not t.path \
+                    or bg.textured(t.u, t.v, clutter=False):
                 continue
             us = [u for _, u, _ in t.path]
             vs = [v for _, _, v in t.path]
@@ -887,16 +891,19 @@ class SkyDetector:
         for t, f in fits:
             t.cloudlike = bool(wind is not None and f is not None and near(f))
         keep = []
+        clear_rate = cfg.move_rate_px * (1.0 if self.background.moving else 0.5)
         for t in tracks:
             t.age += 1
             while len(t.history) > n:
                 t.history.popleft()
             # on clear sky nothing but noise makes candidates, and noise is not seen M of N
             # times along a track: M of N confirms; over structure (clouds) the candidate
-            # must also have moved against it, faster than the slow drift of cloud features
+            # must also have moved against it, faster than the slow drift of cloud features.
+            # A still camera's clear sky takes half the rate (what is not still is moving: a
+            # distant drone crossing at a few px/s); a turning one's resampled ghosts creep.
             if (not t.confirmed and t.temporal and not t.cloudlike and sum(t.history) >= cfg.confirm_m
                     and ((not t.cluttered and t.det is not None
-                          and t.moving(cfg.move_px / 2.0, cfg.move_rate_px, min_points=5, n_sigma=4.0))
+                          and t.moving(cfg.move_px / 2.0, clear_rate, min_points=5, n_sigma=4.0))
                          or (t.cluttered and t.moving(
                              cfg.move_px, cfg.move_rate_px * _CLUTTER_RATE,
                              min_points=6 if t.size <= _COMPACT_PX else _CLUTTER_POINTS))
