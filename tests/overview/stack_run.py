@@ -91,7 +91,8 @@ def check_killed_worker_lost_and_others_keep_tracking(run: dict) -> None:
         assert len(stations) >= 2, stations
         for _, t, _, pos, sigma in kept:
             truth, _ = sc.targets[0].state(t - sc.start_utc)
-            assert np.linalg.norm(pos - truth) < 4.0 * max(sigma, 0.3)
+            err = float(np.linalg.norm(pos - truth))
+            assert err < 4.0 * max(sigma, 0.3), f"t {t - sc.start_utc:.1f} s: {err:.2f} m off, sigma {sigma:.2f} m"
 
 
 def check_restarted_worker_rejoins_and_nothing_is_missing(run: dict) -> None:
