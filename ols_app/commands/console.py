@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from ols_app.commands.worker import LOG_LEVELS
 from ols_app.errors import ConfigError
 
 RESOURCES = Path(__file__).resolve().parents[2] / "resources"
@@ -25,6 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--screenshots", type=Path, default=None, help="save screenshots here before closing")
     d.add_argument("--record", type=Path, default=None, help="record everything (MCAP) into this folder")
     d.add_argument("--logs", type=Path, default=None, help="write the workers' logs into this folder")
+    d.add_argument("--worker-log-level", default="INFO", type=str.upper, choices=LOG_LEVELS,
+                   help="the workers' log level (DEBUG: what each scan and cue stare saw)")
     d.set_defaults(func=run_demo)
 
     c = sub.add_parser("console", help="the operator console on a deployment's stations",
@@ -58,7 +61,8 @@ def run_demo(args: argparse.Namespace) -> int:
         raise ConfigError(f"--scenario: no such file {args.scenario}")
     print(f"ols demo: starting {args.scenario.name}: one worker process per station, console next ...",
           file=sys.stderr)
-    with SimStack(args.scenario, scale=args.scale, fps=args.fps, log_dir=args.logs, record_dir=args.record) as stack:
+    with SimStack(args.scenario, scale=args.scale, fps=args.fps, log_dir=args.logs, record_dir=args.record,
+                  log_level=args.worker_log_level) as stack:
         code = run_console(stack.overview, duration_s=args.duration, screenshot_dir=args.screenshots)
     print("ols demo: stopped (all worker processes ended)", file=sys.stderr)
     return code

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ols_app.commands.progress import ProgressLine
+from ols_app.commands.worker import LOG_LEVELS
 from ols_app.errors import ConfigError, OlsError
 
 CHI2_3_95 = 7.815  # 95 % point of chi-square with 3 degrees of freedom
@@ -34,6 +35,8 @@ def add_run_parser(sub) -> None:
                    help="deployment file the system believes (default: the scenario's); e.g. one the wizards "
                    "corrected. The world stands as the scenario's truth says either way")
     r.add_argument("--stations", default=None, help="comma-separated station ids to run (default: all)")
+    r.add_argument("--worker-log-level", default="INFO", type=str.upper, choices=LOG_LEVELS,
+                   help="the workers' log level (DEBUG: what each scan and cue stare saw)")
     r.add_argument("--operator", default=None, metavar="STATION[:TARGET]",
                    help="a scripted operator slews STATION at TARGET (default: the first) after the start and "
                    "drags a box round it where its camera shows it, as in the console; the back end hands it on")
@@ -59,14 +62,15 @@ def run_sim(args: argparse.Namespace) -> int:
             raise ConfigError(f"--operator: the scenario {args.scenario} has no targets")
         operator = (sid, sc.target(target) if target else sc.targets[0])
     report = simulate(sc, args.duration, args.report, scale=args.scale, fps=args.fps, start=args.start,
-                      stations=stations, config=args.config, operator=operator, record=args.record)
+                      stations=stations, config=args.config, operator=operator, record=args.record,
+                      log_level=args.worker_log_level)
     print(summary_text(report))
     return 0
 
 
 def simulate(sc, duration: float, report_dir: Path, *, scale: float = 0.5, fps: float = 10.0, start: float = 0.0,
              stations: list[str] | None = None, config: Path | None = None, operator=None, record: bool = False,
-             quiet: bool = False) -> dict:
+             quiet: bool = False, log_level: str = "INFO") -> dict:
     """One headless run of `duration` s (see :func:`run_sim`); writes the report into
     `report_dir` and returns it. ``operator``: (station id, Target) for
     :func:`operator_select` right after the start."""
@@ -74,7 +78,8 @@ def simulate(sc, duration: float, report_dir: Path, *, scale: float = 0.5, fps: 
 
     report_dir.mkdir(parents=True, exist_ok=True)
     stack = SimStack(sc, scale=scale, fps=fps, log_dir=report_dir / "logs", start_offset_s=start,
-                     record_dir=(report_dir / "recording") if record else None, config=config, stations=stations)
+                     record_dir=(report_dir / "recording") if record else None, config=config, stations=stations,
+                     log_level=log_level)
     progress = ProgressLine("sim run") if not quiet else (lambda *_: None)
     t_wall0 = time.monotonic()
     with stack:

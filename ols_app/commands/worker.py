@@ -13,6 +13,8 @@ from pathlib import Path
 
 from ols_app.errors import ConfigError
 
+LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -34,7 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--fps", type=float, default=None, help="camera frame rate (simulation)")
     p.add_argument("--parent-pid", type=int, default=None,
                    help="stop when this process (the one that started the worker) is gone")
-    p.add_argument("--log-level", default="INFO")
+    p.add_argument("--log-level", default="INFO", type=str.upper, choices=LOG_LEVELS)
     p.set_defaults(func=run_worker)
 
 

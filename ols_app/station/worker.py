@@ -348,6 +348,10 @@ class StationWorker:
             self._start_track(self._last_image, self._box_for(det), t, det=det)
             return
         if t - self._settled_at >= self._stare_dwell(self._scan[self._scan_i].dwell):
+            if _log.isEnabledFor(logging.DEBUG):
+                _log.debug("station %s: scan stare %d/%d, %d detections, best scores %s", self.id,
+                           self._scan_i + 1, len(self._scan), len(self._detections),
+                           sorted((round(d.score, 1) for d in self._detections), reverse=True)[:3])
             self._scan_i = (self._scan_i + 1) % len(self._scan)
             s = self._scan[self._scan_i]
             self._go(s.pan, s.tilt)
