@@ -349,9 +349,16 @@ class StationWorker:
             return
         if t - self._settled_at >= self._stare_dwell(self._scan[self._scan_i].dwell):
             if _log.isEnabledFor(logging.DEBUG):
-                _log.debug("station %s: scan stare %d/%d, %d detections, best scores %s", self.id,
-                           self._scan_i + 1, len(self._scan), len(self._detections),
-                           sorted((round(d.score, 1) for d in self._detections), reverse=True)[:3])
+                best = sorted(self._detections, key=lambda d: -d.score)[:3]
+                seen = []
+                for d in best:
+                    _, ray = kin.pixel_to_world_ray(self.geom, self.camera, *self._angles, np.array([d.u, d.v]))
+                    az, el = _azel(np.asarray(ray, float).ravel())
+                    seen.append((round(d.score, 1), round(math.degrees(az), 2), round(math.degrees(el), 2)))
+                axis = _azel(kin.camera_pose(self.geom, *self._angles)[:3, 0])
+                _log.debug("station %s: scan stare %d/%d at t %.2f, axis az %.1f el %.1f deg, %d detections, "
+                           "best (score, az, el deg) %s", self.id, self._scan_i + 1, len(self._scan), t,
+                           math.degrees(axis[0]), math.degrees(axis[1]), len(self._detections), seen)
             self._scan_i = (self._scan_i + 1) % len(self._scan)
             s = self._scan[self._scan_i]
             self._go(s.pan, s.tilt)
