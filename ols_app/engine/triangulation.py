@@ -28,6 +28,7 @@ __all__ = [
     "triangulate",
     "fisher_information",
     "cramer_rao",
+    "outvoted",
 ]
 
 _ZERO_LENGTH = 1e-9  # a direction shorter than this cannot be normalised meaningfully
@@ -528,3 +529,19 @@ def cramer_rao(points, origins, sigmas) -> np.ndarray:
     """
     cov, _ = _invert_information(fisher_information(points, origins, sigmas))
     return cov
+
+
+def outvoted(origins, directions, sigmas, index: int, outlier_sigma: float = 3.5) -> bool:
+    """True when ray ``index`` is the one the others outvote: with three or more rays, a
+    robust triangulation (:func:`triangulate`, Baarda's test, which allows for each
+    ray's leverage) drops it. Fewer than three rays cannot tell which one is wrong: False.
+    A station whose tracker slides off a target pulls a fused track with it, so a check
+    against the track itself catches the slide late; the others' own intersection does not
+    move with it."""
+    d = np.asarray(directions, float)
+    if d.ndim != 2 or d.shape[0] < 3:
+        return False
+    if not 0 <= int(index) < d.shape[0]:
+        raise GeometryError(f"outvoted: index {index!r} outside the {d.shape[0]} rays")
+    tri = triangulate(origins, d, sigmas, robust=True, outlier_sigma=outlier_sigma)
+    return bool(tri.ok and tri.dropped[int(index)])

@@ -26,6 +26,7 @@ from ols_app.engine import geodesy
 from ols_app.engine import kinematics as kin
 from ols_app.engine.fusion import Bearing, Fuser, FusionConfig
 from ols_app.engine.precision import point_covariance
+from ols_app.engine.triangulation import outvoted, triangulate
 from ols_app.errors import OlsError
 from ols_app.link.errors import LinkError
 from ols_app.link.messages import Heartbeat, Hello, Observation, Reply, Status
@@ -419,7 +420,7 @@ class Overview:
         # the track's velocity error over dt; a tracker sliding onto cloud texture drifts
         # a few mrad a second and is caught within a few frames, before it drags the track
         allowed = 3.5 * math.hypot(obs.sigma_rad, track.sigma_m / r) + 0.5e-3
-        if miss <= allowed:
+        if miss <= allowed and not self._outvoted(sid, obs, latest, others, track):
             self._inconsistent.pop(sid, None)
             return True
         n = self._inconsistent.get(sid, 0) + 1
@@ -431,6 +432,45 @@ class Overview:
             self.send(sid, "mode", mode="scan", reject=True)
             self.event("wrong_lock", station=sid, target=target, miss_mrad=miss * 1e3)
         return False
+
+    def _outvoted(self, sid: str, obs: Observation, latest: dict, others: list[str], track) -> bool:
+        """Do the other stations' own bearings, intersected without this one, outvote it?
+        A tracker sliding onto cloud texture drags the fused track along and stays
+        within the track's gate for a second or two; the others' intersection does not
+        move with it. Their bearings are carried to this one's time along the track's
+        velocity (the stations' frames are not simultaneous); each ray's sigma includes
+        its station's pointing (heading and level) error."""
+        recent = [s for s in others if abs(obs.t - latest[s].t) < 0.3]
+        if len(recent) < 2:
+            return False
+        origins, dirs, sigmas = [], [], []
+        for s in recent + [sid]:
+            o = latest[s] if s != sid else obs
+            eye = self._views[s].position_enu
+            d = np.asarray(geodesy.aer_to_enu(o.az, o.el, 1.0), float)
+            if s != sid:  # the point on its ray at the track's range, moved on to obs.t
+                p = track.position_enu + track.velocity_enu * (o.t - track.t)
+                d = d * float(np.linalg.norm(p - eye)) + track.velocity_enu * (obs.t - o.t)
+            origins.append(eye)
+            dirs.append(d / np.linalg.norm(d))
+            sigmas.append(math.hypot(o.sigma_rad, self.deployment.pointing_sigma(s)))
+        origins, dirs, sigmas = np.array(origins), np.array(dirs), np.array(sigmas)
+        try:
+            # only others that agree with the track's past may outvote: a fresh wrong lock
+            # among them would otherwise outvote the right station (three rays tell an
+            # outlier apart poorly) and, that one now suspect, go unchecked itself
+            fix = triangulate(origins[:-1], dirs[:-1], sigmas[:-1])
+            if not fix.ok:
+                return False
+            p = track.position_enu + track.velocity_enu * (obs.t - track.t)
+            e = np.asarray(fix.position, float) - p
+            if float(e @ np.linalg.solve(fix.covariance + track.covariance, e)) > 16.3:  # chi2(3) 0.999
+                return False
+            # 3 sigma: a good bearing outvoted now and then is only not fused (a wrong lock
+            # is sent back to scanning after 24 in a row); a slide is caught a mrad sooner
+            return outvoted(origins, dirs, sigmas, len(recent), outlier_sigma=3.0)
+        except (OlsError, np.linalg.LinAlgError):
+            return False
 
     def _handle_preview(self, sid: str, prev) -> None:
         img = cv2.imdecode(np.frombuffer(prev.jpeg, np.uint8), cv2.IMREAD_UNCHANGED)

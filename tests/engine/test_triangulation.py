@@ -388,3 +388,20 @@ def test_fisher_information_rejects_bad_input():
         cramer_rao([np.nan, 0.0, 0.0], origins, SIGMA)
     with pytest.raises(GeometryError, match="sigmas"):
         fisher_information(truth, origins, [SIGMA] * 3)
+
+
+def test_the_ray_the_others_outvote():
+    from ols_app.engine.triangulation import outvoted
+
+    x = np.array([500.0, 300.0, 150.0])
+    eyes = np.array([[0.0, 0.0, 0.0], [1000.0, 0.0, 0.0], [0.0, 1000.0, 0.0]])
+    d = (x - eyes) / np.linalg.norm(x - eyes, axis=1)[:, None]
+    sig = np.full(3, 4e-4)
+    assert not any(outvoted(eyes, d, sig, i) for i in range(3))
+    bad = d.copy()
+    bad[2] = bad[2] + np.array([3e-3, 0.0, 0.0])  # 3 mrad off: 7.5 sigma
+    bad[2] /= np.linalg.norm(bad[2])
+    assert outvoted(eyes, bad, sig, 2) and not outvoted(eyes, bad, sig, 0) and not outvoted(eyes, bad, sig, 1)
+    assert not outvoted(eyes[:2], bad[:2], sig[:2], 1)  # two rays cannot tell which is wrong
+    with pytest.raises(GeometryError, match="index"):
+        outvoted(eyes, bad, sig, 3)

@@ -35,7 +35,10 @@ SCENARIO = ROOT / "resources" / "scenarios" / "default.toml"
 # test within the 2 cores a CI machine has
 STATIONS = ["O", "T1", "T2"]
 HANDOFF_WAIT_S = 90.0  # for a track two stations see, after the selection
-TRACK_S = 25.0  # then this long of fused track is measured
+# then this long of fused track is measured; the kill follows, while T1 still sees the
+# drone (about 90 s into the scenario it flies beyond T1's reach, and a kill after that
+# left O alone on a bearing-only track)
+TRACK_S = 15.0
 
 
 @pytest.fixture(scope="module")

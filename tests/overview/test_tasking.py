@@ -3,7 +3,8 @@ runs it) on 127.0.0.1 feed the back end observations and answer its commands.
 
 - a target only its finder sees, which the cued stations never find, is taken for a
   false lock and released: the finder is told to scan and to leave that object alone;
-- a bearing that disagrees with the track two other stations hold is not fused.
+- a bearing that disagrees with the track two other stations hold is not fused, and one
+  sliding off is outvoted by the others' own intersection before it drags the track.
 """
 import dataclasses
 import math
@@ -122,6 +123,35 @@ def test_a_bearing_off_the_track_two_others_hold_is_not_fused(stand_ins):
     assert np.linalg.norm(track.position_enu - TARGET) < 1.0  # the others keep it where it is
     assert any("not fused" in e.text and e.source == "T2" for e in snap.log)
     assert _until(lambda: any(c.args.get("reject") for c in st["T2"].sent("mode")), 5.0)  # and T2 is sent to scan
+
+
+def test_a_bearing_sliding_off_is_outvoted_before_it_drags_the_track(stand_ins):
+    # a tracker sliding onto cloud texture drifts a few mrad a second: the fused track
+    # follows it while the bearing still passes the gate round the track; the other two
+    # stations' own intersection does not, and outvotes it within a fraction of a second
+    ov, st = stand_ins
+    st["T1"].observe = TARGET
+    assert _until(lambda: ov.snapshot().events and any(e["kind"] == "discovered" for e in ov.snapshot().events), 5.0)
+    target = next(e["target"] for e in ov.snapshot().events if e["kind"] == "discovered")
+    for sid in ("O", "T2"):
+        st[sid].target, st[sid].observe = target, TARGET
+    assert _until(lambda: any({"O", "T1", "T2"} <= set(t.stations) for t in ov.snapshot().tracks), 8.0), \
+        "no three-station track"
+    time.sleep(1.0)
+    worst, dropped_at = 0.0, None
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 3.0:
+        st["T2"].offset = 2e-3 * (time.monotonic() - t0)  # 2 mrad/s
+        snap = ov.snapshot()
+        track = max(snap.tracks, key=lambda t: len(t.stations))
+        worst = max(worst, float(np.linalg.norm(track.position_enu - TARGET)))
+        if dropped_at is None and any("not fused" in e.text and e.source == "T2" for e in snap.log):
+            dropped_at = st["T2"].offset
+        time.sleep(0.05)
+    # checked against the track alone it was not fused only at 4.1 mrad, the track
+    # dragged 1.5-1.6 m; outvoted by the others, at 2.0-2.2 mrad, 0.65-0.8 m
+    assert dropped_at is not None and dropped_at < 3e-3, dropped_at
+    assert worst < 1.1, worst
 
 
 def test_a_track_above_the_ceiling_is_taken_for_cloud_and_released(stand_ins):
