@@ -24,9 +24,9 @@ from stack_run import (
 from ols_app.sim.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
-# Opt-in (OLS_E2E=1, about 75 s): it passed 5 of its last 7 local runs (README,
-# "Benchmarks", says why runs failed); a CI failure would keep everything from landing,
-# so it is not in the default suite yet.
+# Opt-in (OLS_E2E=1, about 75 s): it passed its last 3 local runs, 12 of 18 this round
+# (README, "Benchmarks", says why runs failed); a CI failure would keep everything from
+# landing, so it is not in the default suite yet.
 pytestmark = pytest.mark.skipif(os.environ.get("OLS_E2E") != "1",
                                 reason="end-to-end run on the simulated deployment: set OLS_E2E=1")
 SCENARIO = ROOT / "resources" / "scenarios" / "default.toml"
