@@ -107,6 +107,7 @@ class StationWorker:
         self._shape: tuple[int, ...] | None = None
         self._mask: np.ndarray | None = None
         self._rejected: list[tuple[np.ndarray, float]] = []  # (world direction, until) the overview rejected
+        self._stare_seen: dict = {}  # debug log: what the current scan stare has seen
         self._mask_pose: np.ndarray | None = None
         self._last_image: np.ndarray | None = None
         self._last_frame_id = -1
@@ -347,21 +348,30 @@ class StationWorker:
         if det is not None and det.score >= self.options.auto_track_score:
             self._start_track(self._last_image, self._box_for(det), t, det=det)
             return
+        debug = _log.isEnabledFor(logging.DEBUG)
+        if debug:
+            self._note_stare_detections()
         if t - self._settled_at >= self._stare_dwell(self._scan[self._scan_i].dwell):
-            if _log.isEnabledFor(logging.DEBUG):
-                best = sorted(self._detections, key=lambda d: -d.score)[:3]
-                seen = []
-                for d in best:
-                    _, ray = kin.pixel_to_world_ray(self.geom, self.camera, *self._angles, np.array([d.u, d.v]))
-                    az, el = _azel(np.asarray(ray, float).ravel())
-                    seen.append((round(d.score, 1), round(math.degrees(az), 2), round(math.degrees(el), 2)))
+            if debug:
                 axis = _azel(kin.camera_pose(self.geom, *self._angles)[:3, 0])
                 _log.debug("station %s: scan stare %d/%d at t %.2f, axis az %.1f el %.1f deg, %d detections, "
-                           "best (score, az, el deg) %s", self.id, self._scan_i + 1, len(self._scan), t,
-                           math.degrees(axis[0]), math.degrees(axis[1]), len(self._detections), seen)
+                           "best (score, az, el deg, clear sky) %s", self.id, self._scan_i + 1, len(self._scan), t,
+                           math.degrees(axis[0]), math.degrees(axis[1]), len(self._stare_seen),
+                           sorted(self._stare_seen.values(), reverse=True)[:4])
+                self._stare_seen = {}
             self._scan_i = (self._scan_i + 1) % len(self._scan)
             s = self._scan[self._scan_i]
             self._go(s.pan, s.tilt)
+
+    def _note_stare_detections(self) -> None:
+        """For the debug log: the best score of each object seen during this stare (by
+        direction, to 0.2 deg), with its direction and whether it stayed on clear sky."""
+        for d in self._detections:
+            _, ray = kin.pixel_to_world_ray(self.geom, self.camera, *self._angles, np.array([d.u, d.v]))
+            az, el = (round(math.degrees(x), 2) for x in _azel(np.asarray(ray, float).ravel()))
+            key = (round(az / 0.2), round(el / 0.2))
+            if key not in self._stare_seen or self._stare_seen[key][0] < d.score:
+                self._stare_seen[key] = (round(d.score, 1), az, el, d.clear_sky)
 
     def _scan_config(self) -> ScanConfig:
         if self.options.scan is not None:

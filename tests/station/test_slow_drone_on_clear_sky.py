@@ -61,6 +61,7 @@ def test_a_slow_drone_on_clear_sky_is_found_within_a_stare():
                 far = [d for d in dets if math.hypot(d.u - truth[0], d.v - truth[1]) >= 4.0]
                 assert not far, f"frame {k}: false detections on clear sky {far}"
                 found.append(bool(near))
+                assert all(d.clear_sky for d in near)  # never seen over structure: no clouds here
                 clock.step(1.0 / FPS)
         finally:
             ptu.close()

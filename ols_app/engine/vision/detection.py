@@ -74,6 +74,7 @@ class Detection:
     box: Box  # (x, y, w, h), corner convention
     contrast: float  # signed mean difference to background, DN (dark target < 0)
     hits: int = 1  # frames it was confirmed over
+    clear_sky: bool = False  # its candidate was never seen over structure (clouds, edges)
 
 
 # ---------------------------------------------------------------------- configuration
@@ -507,11 +508,11 @@ def detect_blobs(
     return out
 
 
-def _shifted(d: Detection, du: float, dv: float, hits: int | None = None) -> Detection:
+def _shifted(d: Detection, du: float, dv: float, hits: int | None = None, clear_sky: bool | None = None) -> Detection:
     x, y, w, h = d.box
     return Detection(u=d.u + du, v=d.v + dv, size_px=d.size_px, area_px=d.area_px, score=d.score,
                      sigma_px=d.sigma_px, box=(x + du, y + dv, w, h), contrast=d.contrast,
-                     hits=d.hits if hits is None else hits)
+                     hits=d.hits if hits is None else hits, clear_sky=d.clear_sky if clear_sky is None else clear_sky)
 
 
 # ---------------------------------------------------------------------- temporal confirmation
@@ -932,7 +933,8 @@ class SkyDetector:
             keep.append(t)
         self._tracks = keep
         seen = [t for t in keep if t.det is not None]
-        self._candidates = [_shifted(t.det, 0.0, 0.0, hits=t.hits) for t in seen]
+        self._candidates = [_shifted(t.det, 0.0, 0.0, hits=t.hits, clear_sky=t.temporal and not t.cluttered)
+                            for t in seen]
         out = [c for t, c in zip(seen, self._candidates) if t.confirmed]
         out.sort(key=lambda d: -d.score)
         return out
