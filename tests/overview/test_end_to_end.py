@@ -24,7 +24,7 @@ from stack_run import (
 from ols_app.sim.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
-# Opt-in (OLS_E2E=1, about 75 s): it passed its last 3 local runs, 12 of 18 this round
+# Opt-in (OLS_E2E=1, about 75 s): 5 of its last 7 local runs passed, 14 of 22 this round
 # (README, "Benchmarks", says why runs failed); a CI failure would keep everything from
 # landing, so it is not in the default suite yet.
 pytestmark = pytest.mark.skipif(os.environ.get("OLS_E2E") != "1",
