@@ -449,8 +449,8 @@ class Overview:
             eye = self._views[s].position_enu
             d = np.asarray(geodesy.aer_to_enu(o.az, o.el, 1.0), float)
             if s != sid:  # the point on its ray at the track's range, moved on to obs.t
-                p = track.position_enu + track.velocity_enu * (o.t - track.t)
-                d = d * float(np.linalg.norm(p - eye)) + track.velocity_enu * (obs.t - o.t)
+                then = track.position_enu + track.velocity_enu * (o.t - track.t)
+                d = d * float(np.linalg.norm(then - eye)) + track.velocity_enu * (obs.t - o.t)
             origins.append(eye)
             dirs.append(d / np.linalg.norm(d))
             sigmas.append(math.hypot(o.sigma_rad, self.deployment.pointing_sigma(s)))

@@ -343,6 +343,8 @@ class StationWorker:
             self._go(self._scan[0].pan, self._scan[0].tilt)
             return
         if not self._arrived(t):
+            if self._stare_seen:  # a stare left early (a lock, another mode) starts afresh
+                self._stare_seen = {}
             return
         det = self._best_detection(interior=True)
         if det is not None and det.score >= self.options.auto_track_score:
