@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from ols_app.commands.worker import LOG_LEVELS
+from ols_app.commands.worker import add_worker_log_level
 from ols_app.errors import ConfigError
 
 RESOURCES = Path(__file__).resolve().parents[2] / "resources"
@@ -26,8 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--screenshots", type=Path, default=None, help="save screenshots here before closing")
     d.add_argument("--record", type=Path, default=None, help="record everything (MCAP) into this folder")
     d.add_argument("--logs", type=Path, default=None, help="write the workers' logs into this folder")
-    d.add_argument("--worker-log-level", default="INFO", type=str.upper, choices=LOG_LEVELS,
-                   help="the workers' log level (DEBUG: what each scan and cue stare saw)")
+    add_worker_log_level(d)
     d.set_defaults(func=run_demo)
 
     c = sub.add_parser("console", help="the operator console on a deployment's stations",

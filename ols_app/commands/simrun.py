@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ols_app.commands.progress import ProgressLine
-from ols_app.commands.worker import LOG_LEVELS
+from ols_app.commands.worker import add_worker_log_level
 from ols_app.errors import ConfigError, OlsError
 
 CHI2_3_95 = 7.815  # 95 % point of chi-square with 3 degrees of freedom
@@ -35,8 +35,7 @@ def add_run_parser(sub) -> None:
                    help="deployment file the system believes (default: the scenario's); e.g. one the wizards "
                    "corrected. The world stands as the scenario's truth says either way")
     r.add_argument("--stations", default=None, help="comma-separated station ids to run (default: all)")
-    r.add_argument("--worker-log-level", default="INFO", type=str.upper, choices=LOG_LEVELS,
-                   help="the workers' log level (DEBUG: what each scan and cue stare saw)")
+    add_worker_log_level(r)
     r.add_argument("--operator", default=None, metavar="STATION[:TARGET]",
                    help="a scripted operator slews STATION at TARGET (default: the first) after the start and "
                    "drags a box round it where its camera shows it, as in the console; the back end hands it on")

@@ -16,6 +16,12 @@ from ols_app.errors import ConfigError
 LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR")
 
 
+def add_worker_log_level(parser: argparse.ArgumentParser) -> None:
+    """``--worker-log-level`` of the commands that start simulated workers."""
+    parser.add_argument("--worker-log-level", default="INFO", type=str.upper, choices=LOG_LEVELS,
+                        help="the workers' log level (DEBUG: what each scan and cue stare saw)")
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "worker", help="run one tracking station (headless): devices, detection, tracking, steering, link",

@@ -420,7 +420,7 @@ class Overview:
         # the track's velocity error over dt; a tracker sliding onto cloud texture drifts
         # a few mrad a second and is caught within a few frames, before it drags the track
         allowed = 3.5 * math.hypot(obs.sigma_rad, track.sigma_m / r) + 0.5e-3
-        if miss <= allowed and not self._outvoted(sid, obs, latest, others, track):
+        if miss <= allowed and not self._outvoted(sid, obs, latest, others, track, p):
             self._inconsistent.pop(sid, None)
             return True
         n = self._inconsistent.get(sid, 0) + 1
@@ -433,13 +433,14 @@ class Overview:
             self.event("wrong_lock", station=sid, target=target, miss_mrad=miss * 1e3)
         return False
 
-    def _outvoted(self, sid: str, obs: Observation, latest: dict, others: list[str], track) -> bool:
+    def _outvoted(self, sid: str, obs: Observation, latest: dict, others: list[str], track,
+                  predicted: np.ndarray) -> bool:
         """Do the other stations' own bearings, intersected without this one, outvote it?
         A tracker sliding onto cloud texture drags the fused track along and stays
         within the track's gate for a second or two; the others' intersection does not
         move with it. Their bearings are carried to this one's time along the track's
         velocity (the stations' frames are not simultaneous); each ray's sigma includes
-        its station's pointing (heading and level) error."""
+        its station's pointing (heading and level) error. ``predicted``: the track at obs.t."""
         recent = [s for s in others if abs(obs.t - latest[s].t) < 0.3]
         if len(recent) < 2:
             return False
@@ -462,8 +463,7 @@ class Overview:
             fix = triangulate(origins[:-1], dirs[:-1], sigmas[:-1])
             if not fix.ok:
                 return False
-            p = track.position_enu + track.velocity_enu * (obs.t - track.t)
-            e = np.asarray(fix.position, float) - p
+            e = np.asarray(fix.position, float) - predicted
             if float(e @ np.linalg.solve(fix.covariance + track.covariance, e)) > 16.3:  # chi2(3) 0.999
                 return False
             # 3 sigma: a good bearing outvoted now and then is only not fused (a wrong lock

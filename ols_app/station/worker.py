@@ -369,8 +369,7 @@ class StationWorker:
         """For the debug log: the best score of each object seen during this stare (by
         direction, to 0.2 deg), with its direction and whether it stayed on clear sky."""
         for d in self._detections:
-            _, ray = kin.pixel_to_world_ray(self.geom, self.camera, *self._angles, np.array([d.u, d.v]))
-            az, el = (round(math.degrees(x), 2) for x in _azel(np.asarray(ray, float).ravel()))
+            az, el = (round(math.degrees(x), 2) for x in _azel(self._direction(d.u, d.v)))
             key = (round(az / 0.2), round(el / 0.2))
             if key not in self._stare_seen or self._stare_seen[key][0] < d.score:
                 self._stare_seen[key] = (round(d.score, 1), az, el, d.clear_sky)
@@ -396,12 +395,16 @@ class StationWorker:
             return None
         return max(dets, key=lambda d: d.score)
 
+    def _direction(self, u: float, v: float) -> np.ndarray:
+        """World ENU unit direction of pixel (u, v) at the unit's current angles."""
+        _, d = kin.pixel_to_world_ray(self.geom, self.camera, *self._angles, np.array([u, v]))
+        return np.asarray(d, float).ravel()
+
     def _reject_current(self) -> None:
         """Remember where the current track points, so a scan does not lock onto it again."""
         if self._track is None or self._track.state is TrackState.LOST:
             return
-        _, d = kin.pixel_to_world_ray(self.geom, self.camera, *self._angles, np.array([self._track.u, self._track.v]))
-        self._rejected.append((np.asarray(d, float), self.clock() + self.options.reject_s))
+        self._rejected.append((self._direction(self._track.u, self._track.v), self.clock() + self.options.reject_s))
         _log.info("station %s: track #%d rejected by the overview", self.id, self._track_id)
         self.tracker, self._track = None, None
 
@@ -410,7 +413,7 @@ class StationWorker:
         self._rejected = [(d, until) for d, until in self._rejected if until > now]
         if not self._rejected:
             return False
-        _, d = kin.pixel_to_world_ray(self.geom, self.camera, *self._angles, np.array([det.u, det.v]))
+        d = self._direction(det.u, det.v)
         return any(_angle_between(d, r) < self.options.reject_radius_rad for r, _ in self._rejected)
 
     def _interior(self, det: Detection) -> bool:
