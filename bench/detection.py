@@ -38,6 +38,7 @@ import cv2
 import numpy as np
 
 from ols_app.engine.kinematics import pixel_to_world_ray
+from ols_app.engine.vision.clouddrift import horizon_line
 from ols_app.engine.vision.detection import SkyDetector
 from ols_app.engine.vision.egomotion import warp_points
 from ols_app.sim.sequences import SkyScene, TargetSpec
@@ -228,7 +229,7 @@ def score(tally: Tally, scene: SkyScene, k: int, pts: np.ndarray, prev_false: np
     return fp
 
 
-def time_one_target(pan: float, frames: int = 60) -> tuple[float, float, tuple[float, float]]:
+def time_one_target(pan: float, frames: int = 60, drift: bool = True) -> tuple[float, float, tuple[float, float]]:
     """Median wall and CPU ms per update after the warm-up, one 2 px target; the warm-up
     frames' median and the slowest (the model's start) in ms."""
     spec = TargetSpec((WIDTH * 0.4, HEIGHT * 0.4), (pan + 0.7, 0.2), 2.0, 5.0, -1)
@@ -236,9 +237,10 @@ def time_one_target(pan: float, frames: int = 60) -> tuple[float, float, tuple[f
     imgs = [scene.render(k) for k in range(frames)]
     det = SkyDetector()
     wall, cpu = [], []
-    for img, h in zip(imgs, scene.homographies):
+    for img, h, pose in zip(imgs, scene.homographies, scene.poses):
+        horizon = horizon_line(scene.camera, pose) if drift else None
         w0, c0 = time.perf_counter(), time.process_time()
-        det.update(img, h)
+        det.update(img, h, horizon=horizon)
         wall.append(time.perf_counter() - w0)
         cpu.append(time.process_time() - c0)
     n0 = det.config.min_age_frames + 3
@@ -260,6 +262,8 @@ def main() -> None:
     parser.add_argument("--speed", default="0.3,1.5", help="targets' speed range, px/frame (0.1,0.3: a distant "
                         "drone crossing a wide field of view at 3-9 px/s)")
     parser.add_argument("--mog2", action="store_true", help="also run OpenCV's MOG2 on the still runs (slow)")
+    parser.add_argument("--no-drift", action="store_true", help="do not give the detector the horizon line "
+                        "(its background then does not follow the clouds' drift)")
     args = parser.parse_args()
     try:
         speeds = tuple(float(x) for x in args.speed.split(","))
@@ -280,8 +284,9 @@ def main() -> None:
         for k in range(scene.n_frames):
             img = scene.render(k)
             h = scene.homographies[k]
+            horizon = None if args.no_drift else horizon_line(scene.camera, scene.poses[k])
             t0 = time.perf_counter()
-            dets = det.update(img, h)
+            dets = det.update(img, h, horizon=horizon)
             dt = time.perf_counter() - t0
             if k >= WARMUP:
                 (times_pan if pan else times_still).append(dt)
@@ -326,7 +331,7 @@ def main() -> None:
             print(f"SkyDetector.update on {WIDTH}x{HEIGHT}, 25 targets, {name}: median {1e3 * np.median(ts):.2f} ms, "
                   f"p90 {1e3 * np.percentile(ts, 90):.2f} ms per frame (target <= {TARGET['ms']:.0f} ms)")
     for pan in (0.0, 2.0):
-        wall, cpu, warm = time_one_target(pan)
+        wall, cpu, warm = time_one_target(pan, drift=not args.no_drift)
         print(f"SkyDetector.update on {WIDTH}x{HEIGHT}, one target, {'panning 2 px/frame' if pan else 'still'}: "
               f"median {wall:.2f} ms wall, {cpu:.2f} ms CPU per frame (target <= {TARGET['ms']:.0f} ms); "
               f"warm-up frames {warm[0]:.0f} ms median, model start {warm[1]:.0f} ms once")

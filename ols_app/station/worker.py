@@ -32,6 +32,7 @@ from ols_app.engine.precision import AngularBudget
 from ols_app.engine.steering import RateServo, ScanConfig, ServoConfig, Stare, ray_search_points, scan_pattern
 from ols_app.engine.vision.appearance import AppearanceModel
 from ols_app.engine.vision.detection import Detection, DetectorConfig, SkyDetector, detect_blobs
+from ols_app.engine.vision.clouddrift import horizon_line
 from ols_app.engine.vision.egomotion import rotation_homography
 from ols_app.engine.vision.skymask import horizon_mask
 from ols_app.engine.vision.tracker import LongTermTracker, TrackResult, TrackState
@@ -177,7 +178,9 @@ class StationWorker:
             self._detections = []
         else:
             mask = self._sky_mask(pose, image.shape)
-            self._detections = self.detector.update(image, homography=homography, mask=mask)
+            # the horizon line lets the detector's background follow the clouds' drift
+            self._detections = self.detector.update(image, homography=homography, mask=mask,
+                                                    horizon=horizon_line(self.camera, pose))
         self._last_image, self._last_frame_id, self._last_t = image, frame.frame_id, t
         self._count_fps(t)
         if self.tracker is not None:

@@ -17,6 +17,7 @@ import numpy as np
 
 from ols_app.devices.ptu import open_ptu
 from ols_app.engine.kinematics import aim, camera_pose
+from ols_app.engine.vision.clouddrift import horizon_line
 from ols_app.engine.vision.detection import SkyDetector
 from ols_app.engine.vision.skymask import horizon_mask
 from ols_app.sim.clock import SimClock
@@ -56,7 +57,7 @@ def test_a_slow_drone_on_clear_sky_is_found_within_a_stare():
                 mask = horizon_mask(cam, pose, image.shape, options.min_elevation)
                 truth = np.asarray(st.renderer.project(fr.pose, drone.state(t - SCENARIO.start_utc)[0]))
                 truths.append(truth)
-                dets = detector.update(image, mask=mask)
+                dets = detector.update(image, mask=mask, horizon=horizon_line(cam, pose))
                 near = [d for d in dets if math.hypot(d.u - truth[0], d.v - truth[1]) < 2.0]
                 far = [d for d in dets if math.hypot(d.u - truth[0], d.v - truth[1]) >= 4.0]
                 assert not far, f"frame {k}: false detections on clear sky {far}"

@@ -132,6 +132,9 @@ _MEDIAN_OF_MEANS = 0.92
 _FLATTEN_PX = 6  # side of the blocks the residual's smooth part is taken over, px
 _TEXTURE_PX = 8  # side of the blocks the mean's texture is judged over, px
 _CLUTTER_VAR = 2.5  # a deviation (variance) this many times the quiet sky's: clutter
+#: A still view's mean is moved with the clouds once their drift since the last move
+#: reaches this many pixels somewhere in the frame.
+DRIFT_STEP_PX = 0.3
 #: How far from a pixel spatial_maps looks, px.
 SPATIAL_REACH = _QUAD_OFFSET + _QUAD // 2
 
@@ -232,6 +235,8 @@ class SkyBackground:
         self.frames = 0
         self.moving = False
         self.sharpen = 0.0  # kappa of the last frame's blur correction (moving), px^2
+        self.drifting = False  # the mean follows the cloud layer's drift
+        self._pending = np.eye(3)  # drift not yet applied to the mean (this view's pixels)
         self.mean: F32 | None = None
         self.var: F32 | None = None  # filtered-residual variance per cell
         self.age: F32 | None = None  # frames each cell has been in view
@@ -350,12 +355,15 @@ class SkyBackground:
         self._warm = []
 
     # ------------------------------------------------------------------ per frame
-    def begin(self, image: NDArray[Any], homography: Any = None) -> None:
+    def begin(self, image: NDArray[Any], homography: Any = None, drift: Any = None) -> None:
         """Start a frame: check it against the model and warp the model by ``homography``
-        (prev -> cur pixels, the PTU's rotation; None when the unit is still)."""
+        (prev -> cur pixels, the PTU's rotation; None when the unit is still) and then by
+        ``drift`` (the cloud layer's motion since the previous frame in this frame's
+        pixels, :class:`~ols_app.engine.vision.clouddrift.CloudDrift`; None: none)."""
         if image.ndim != 2:
             raise VisionError(f"image must be 2-D grey, got shape {image.shape}")
         h = None if homography is None else check_homography(homography)
+        d = None if drift is None else check_homography(drift, "drift")
         if self.shape is None:
             self.shape = image.shape
             self.dtype = image.dtype
@@ -368,14 +376,31 @@ class SkyBackground:
         if image.dtype != self.dtype:
             raise VisionError(f"image dtype changed from {self.dtype} to {image.dtype} in the middle of a stream")
         self.moving = not is_identity(h, self.shape, tol_px=0.02)
+        if d is not None:
+            self.drifting = True
+            # the drift not yet applied, carried into this view, plus this frame's
+            pending = self._pending if h is None else h @ self._pending @ np.linalg.inv(h)
+            self._pending = d @ pending
         if not self.ready:
-            if self.moving:
-                assert h is not None
-                self._warm = [(f, h if t is None else h @ t, ex) for f, t, ex in self._warm]
+            step = None
+            if self.moving or d is not None:
+                step = (np.eye(3) if h is None else h) if d is None else d @ (np.eye(3) if h is None else h)
+                self._pending = np.eye(3)
+            if step is not None:
+                self._warm = [(f, step if t is None else step @ t, ex) for f, t, ex in self._warm]
             return
+        # a still view's mean follows the clouds in steps of a fraction of a pixel (each
+        # resampling blurs it a little); a turning one's every frame
+        warp = None
         if self.moving:
             assert h is not None
-            self._warp(h)
+            warp = self._pending @ h
+        elif self.drifting and not is_identity(self._pending, self.shape, tol_px=DRIFT_STEP_PX):
+            warp = self._pending
+        if warp is not None:
+            self._pending = np.eye(3)
+            self._warp(warp / warp[2, 2])
+        if self.moving:
             new = self.age < 0.5
             if new.any():
                 # cells entering the view start from a cautious deviation (their
@@ -448,7 +473,7 @@ class SkyBackground:
         r, rf, z2 = self._r, self._rf, self._z2
         np.subtract(image, self.mean, out=r)
         self.sharpen = 0.0
-        if self.moving:
+        if self.moving or self.drifting:
             # every warp of the mean blurs it a little (bilinear resampling): predict the
             # frame from the mean less kappa times its Laplacian, kappa fitted to the frame
             # (least squares on a sparse grid: the blur's half-variance, px^2)

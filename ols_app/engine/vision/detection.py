@@ -45,6 +45,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ols_app.engine.vision.background import FILTER_VARIANCE_GAIN, SPATIAL_REACH, SkyBackground, spatial_maps
+from ols_app.engine.vision.clouddrift import CloudDrift
 from ols_app.engine.vision.egomotion import check_homography, is_identity, warp_points
 from ols_app.engine.vision.errors import VisionError
 from ols_app.engine.vision.image import Box, as_gray, box_pixels, check_mask, default_noise_floor, pixel_box
@@ -601,11 +602,13 @@ class SkyDetector:
             cell_px=config.cell_px, clip_sigma=config.clip_sigma, min_sigma_dn=config.min_sigma_dn,
             spread_cells=config.spread_cells, min_age_frames=config.min_age_frames,
             hold_factor=config.hold_factor)
+        self.clouds = CloudDrift()
         self.reset()
 
     def reset(self) -> None:
         """Forget the stream (background, candidates, confirmations)."""
         self.background.reset()
+        self.clouds.reset()
         self._tracks: list[_Track] = []
         self._candidates: list[Detection] = []
         self._mask_seen: NDArray[np.bool_] | None = None  # the mask _mask_eroded was made from
@@ -617,15 +620,19 @@ class SkyDetector:
         """All candidates of the last frame, unconfirmed included (hits = frames seen)."""
         return list(self._candidates)
 
-    def update(self, image: Any, homography: Any = None, mask: Any = None) -> list[Detection]:
-        """Process one frame; returns the confirmed detections in it, strongest first."""
+    def update(self, image: Any, homography: Any = None, mask: Any = None, horizon: Any = None) -> list[Detection]:
+        """Process one frame; returns the confirmed detections in it, strongest first.
+        ``horizon``: the horizon's image line in this frame
+        (:func:`~ols_app.engine.vision.clouddrift.horizon_line`); with it the background
+        follows the clouds' drift."""
         gray = as_gray(image)
         cfg = self.config
         h = None if homography is None else check_homography(homography)
         if mask is not None:
             check_mask(mask, gray.shape)
         bg = self.background
-        bg.begin(gray, h)
+        drift = None if horizon is None else self.clouds.update(gray, h, horizon, mask)
+        bg.begin(gray, h, drift)
         if self.frames > 0 and h is not None and not is_identity(h, gray.shape):
             self._warp_tracks(h)
         if bg.ready:

@@ -11,6 +11,8 @@ import cv2
 import numpy as np
 import pytest
 
+from ols_app.engine.kinematics import pixel_to_world_ray
+from ols_app.engine.vision.clouddrift import horizon_line
 from ols_app.engine.vision.detection import Detection, DetectorConfig, SkyDetector, detect_blobs
 from ols_app.engine.vision.errors import VisionError
 from ols_app.engine.vision.image import as_gray
@@ -72,14 +74,63 @@ def test_positions_hold_while_the_camera_pans_and_clouds_give_no_false_alarm():
     assert found / (70 - WARMUP) > 0.75
 
 
-@pytest.mark.parametrize("pan, seed", [(0.0, 31), (0.0, 32), (2.0, 31), (2.0, 33)])
-def test_drifting_clouds_alone_raise_no_alarm(pan, seed):
+@pytest.mark.parametrize("pan, seed, drift", [(0.0, 31, False), (0.0, 32, False), (2.0, 31, False),
+                                              (2.0, 33, False), (0.0, 31, True), (0.0, 34, True),
+                                              (2.0, 33, True), (1.0, 35, True)])
+def test_drifting_clouds_alone_raise_no_alarm(pan, seed, drift):
+    """Without the horizon line the background lags behind the clouds; with it, it
+    follows their drift: neither confirms cloud texture."""
     scene = SkyScene([], n_frames=90, width=W, height=H, cloud_cover=0.55, pan_rate_px=pan, seed=seed)
     det = SkyDetector()
     confirmed = 0
     for k in range(90):
-        confirmed += len(det.update(scene.render(k), scene.homographies[k]))
+        horizon = horizon_line(scene.camera, scene.poses[k]) if drift else None
+        confirmed += len(det.update(scene.render(k), scene.homographies[k], horizon=horizon))
     assert confirmed == 0
+
+
+def _cloud_near(scene: SkyScene, k: int, uv, radius: float = 8.0) -> bool:
+    ang = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    pts = np.vstack([uv, np.asarray(uv) + radius * np.stack([np.cos(ang), np.sin(ang)], axis=1)])
+    origin, dirs = pixel_to_world_ray(scene.geometry, scene.camera, scene.pans[k], scene.tilts[k], pts)
+    return any(scene.renderer.background.cloud_opacity(d, origin[0], float(scene.times[k])) > 0.02 for d in dirs)
+
+
+def test_small_targets_in_front_of_drifting_clouds_are_found_when_the_background_follows_them():
+    """2 px targets at a contrast-to-noise ratio of 5 crossing a half-clouded sky whose
+    clouds drift at a few tenths of a pixel a frame, the camera still (as in a station's
+    stare): against a background that follows the drift (the horizon line given) they
+    are found in most frames near a cloud too. A background that lags behind the clouds
+    judges them against the cloud texture: 32 % of these frames."""
+    pan = 0.0
+    rng = np.random.default_rng(41)
+    specs = []
+    for i in range(8):
+        ang = rng.uniform(0, 2 * np.pi)
+        speed = rng.uniform(0.4, 1.0)
+        start = (60.0 + 50.0 * i, rng.uniform(60.0, H - 60.0))
+        specs.append(TargetSpec(start, (pan + speed * np.cos(ang), speed * np.sin(ang)), 2.0, 5.0, -1,
+                                range_m=2000.0))
+    n = 90
+    scene = SkyScene(specs, n_frames=n, width=W, height=H, cloud_cover=0.5, cloud_drift=(8.0, 3.0),
+                     pan_rate_px=pan, seed=42)
+    det = SkyDetector()
+    hits = frames = false = 0
+    for k in range(n):
+        dets = det.update(scene.render(k), scene.homographies[k], horizon=horizon_line(scene.camera, scene.poses[k]))
+        if k < 20:
+            continue
+        for tr in scene.truths:
+            c = tr.centres[k]
+            if not (30 <= c[0] < W - 30 and 30 <= c[1] < H - 30) or not _cloud_near(scene, k, c):
+                continue
+            frames += 1
+            hits += any(np.hypot(d.u - c[0], d.v - c[1]) <= 2.5 for d in dets)
+        false += sum(all(np.hypot(d.u - tr.centres[k][0], d.v - tr.centres[k][1]) > 4.0 for tr in scene.truths)
+                     for d in dets)
+    assert frames > 150  # the targets spend much of the run near clouds
+    assert hits / frames > 0.7, f"found in {hits} of {frames} frames near a cloud"
+    assert false == 0
 
 
 def test_flicker_and_single_frame_spikes_are_not_confirmed_a_steady_target_is():
