@@ -31,6 +31,13 @@ threshold in DN, the clear sky a low one.
   and are not searched until they are ``min_age_frames`` old. Each warp blurs the mean a
   little (bilinear resampling): while the unit turns the prediction is the mean less
   kappa times its Laplacian, kappa fitted to every frame (the blur's half-variance).
+- Cloud drift: with the cloud layer's motion since the previous frame (a homography,
+  :class:`~ols_app.engine.vision.clouddrift.CloudDrift`) the mean follows the clouds:
+  a still view's model is warped once their drift since the last warp reaches
+  ``DRIFT_STEP_PX`` somewhere (each warp blurs the mean a little; the blur correction
+  then runs as while turning), a turning one's with every frame's rotation. A mean that
+  lags behind drifting clouds leaves their texture in the residual, and a target in
+  front of a cloud is then judged against it.
 - Texture (:meth:`SkyBackground.textured`): whether the mean has structure round a
   pixel (Laplacian over 8 x 8 px blocks, above its own noise) or the residual's deviation
   there is well above the quiet sky's: a cloud, its edge, clutter. The detector trusts

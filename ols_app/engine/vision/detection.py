@@ -9,7 +9,8 @@ Two detectors share one measurement:
   pixel (:func:`~ols_app.engine.vision.background.spatial_maps`).
 - :class:`SkyDetector`, temporal, for a stream: the residual against a per-pixel running
   mean (:class:`~ols_app.engine.vision.background.SkyBackground`, compensated for the
-  pan-tilt unit's rotation), through the same filter, thresholded in units of its local
+  pan-tilt unit's rotation and, given the horizon line, for the clouds' drift,
+  :mod:`~ols_app.engine.vision.clouddrift`), through the same filter, thresholded in units of its local
   deviation. A candidate must be a compact blob off the image's edge, and a blob in the
   frame itself (not a hole the mean remembers: a ghost, or the mean lagging behind a
   drifting cloud). It is confirmed when seen in M of N consecutive frames within a small
