@@ -610,6 +610,7 @@ class SkyDetector:
         """Forget the stream (background, candidates, confirmations)."""
         self.background.reset()
         self.clouds.reset()
+        self._drift: NDArray[np.float64] | None = None  # the cloud layer's motion this frame
         self._tracks: list[_Track] = []
         self._candidates: list[Detection] = []
         self._mask_seen: NDArray[np.bool_] | None = None  # the mask _mask_eroded was made from
@@ -633,6 +634,7 @@ class SkyDetector:
             check_mask(mask, gray.shape)
         bg = self.background
         drift = None if horizon is None else self.clouds.update(gray, h, horizon, mask)
+        self._drift = drift
         bg.begin(gray, h, drift)
         if self.frames > 0 and h is not None and not is_identity(h, gray.shape):
             self._warp_tracks(h)
@@ -810,6 +812,27 @@ class SkyDetector:
         bg = self.background
         return bg.mean is not None and bg.ready and bg.textured(t.u, t.v)
 
+    def _wind(self, fits: list[tuple[_Track, tuple[NDArray[np.float64], float, float] | None]]) -> None:
+        """Without the cloud layer's motion: when several candidates over structure move
+        alike (the median of their velocities, not still), those moving with them are
+        taken for clouds drifting with the wind."""
+        cfg = self.config
+        good = [f for _, f in fits if f is not None]
+        wind = None
+        if len(good) >= cfg.wind_tracks:
+            wind = np.median(np.array([f[0] for f in good]), axis=0)
+            speed = float(np.hypot(*wind))
+
+            def near(f: tuple[NDArray[np.float64], float, float]) -> bool:
+                return float(np.hypot(*(f[0] - wind))) < max(0.75 * speed, 3.0 * f[1], 0.1)
+
+            # the wind is a common drift: most of the moving candidates share it (targets
+            # going their own ways do not make one)
+            if speed < cfg.move_rate_px / 2.0 or sum(near(f) for f in good) < 0.6 * len(good):
+                wind = None
+        for t, f in fits:
+            t.cloudlike = bool(wind is not None and f is not None and near(f))
+
     def _associate(self, dets: list[Detection], temporal: bool) -> list[Detection]:
         cfg = self.config
         tracks = self._tracks
@@ -874,31 +897,31 @@ class SkyDetector:
                 t.path.append((self.frames, d.u, d.v))
                 t.history.append(1)
                 tracks.append(t)
-        # Clouds drift with the wind: when several candidates move alike (the median of
-        # their velocities, not still), those moving with them are clouds, not targets.
-        # Only a candidate on a textured background (a cloud, its edge) can be a cloud
-        # feature: one on clear sky is never taken for the wind, however it moves (several
-        # targets flying alike, or all moving with the pan-tilt unit, do not make a wind).
+        # Clouds drift with the wind: a candidate moving with them is a cloud feature, not
+        # a target. Only a candidate on a textured background (a cloud, its edge) can be
+        # one: one on clear sky is never taken for the wind, however it moves.
         for t in tracks:
             t.textured = temporal and self._textured(t)
             # once seen over structure, always (the judgement flickers at a cloud's edge)
             t.cluttered = t.cluttered or t.textured
         fits = [(t, t.fit() if t.textured else None) for t in tracks]
-        good = [f for _, f in fits if f is not None]
-        wind = None
-        if len(good) >= cfg.wind_tracks:
-            wind = np.median(np.array([f[0] for f in good]), axis=0)
-            speed = float(np.hypot(*wind))
-
-            def near(f: tuple[NDArray[np.float64], float, float]) -> bool:
-                return float(np.hypot(*(f[0] - wind))) < max(0.75 * speed, 3.0 * f[1], 0.1)
-
-            # the wind is a common drift: most of the moving candidates share it (targets
-            # going their own ways do not make one)
-            if speed < cfg.move_rate_px / 2.0 or sum(near(f) for f in good) < 0.6 * len(good):
-                wind = None
-        for t, f in fits:
-            t.cloudlike = bool(wind is not None and f is not None and near(f))
+        if self._drift is not None:
+            # the cloud layer's motion is known (fitted to the whole sky): a candidate over
+            # structure moving with it where it is moves with the clouds. Candidates that
+            # merely move alike (several targets, or all of them with the turning unit)
+            # are not taken for a wind then.
+            moved = [(t, f) for t, f in fits if f is not None]
+            if moved:
+                p = np.array([[t.u, t.v] for t, _ in moved])
+                flow = warp_points(self._drift, p) - p
+                for (t, f), w in zip(moved, flow):
+                    gap = float(np.hypot(*(f[0] - w))) if np.all(np.isfinite(w)) else math.inf
+                    t.cloudlike = gap < max(0.75 * float(np.hypot(*w)), 3.0 * f[1], 0.1)
+            for t, f in fits:
+                if f is None:
+                    t.cloudlike = False
+        else:
+            self._wind(fits)
         keep = []
         clear_rate = cfg.move_rate_px * (1.0 if self.background.moving else 0.5)
         for t in tracks:
