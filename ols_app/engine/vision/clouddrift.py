@@ -92,6 +92,7 @@ class CloudDrift:
         self._m: FloatArray | None = None  # smoothed per-frame m, full-size pixels (homogeneous)
         self._scatter = 0.0  # mean square of the fits' deviation from it (x, y)
         self._fits = 0  # fits since the first
+        self._count = 0  # frames seen
         self.m_sigma = math.inf  # one fit's scatter (1-sigma of m's x, y), full-size px
         self.shape: tuple[int, int] | None = None
         self._grid: tuple[NDArray[np.float32], NDArray[np.float32]] | None = None
@@ -134,7 +135,9 @@ class CloudDrift:
         s = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
         s_inv = np.linalg.inv(s)
         line_s = s_inv.T @ line
-        if len(self._frames) > self.lag:
+        self._count += 1
+        # the wind is steady over seconds: a fit every other frame follows it
+        if len(self._frames) > self.lag and self._count % 2 == 0:
             old, t_old, _ = self._frames[0]
             m_s = self._fit(old, t_old, small, line_s, msk)
             if m_s is not None:
@@ -158,7 +161,7 @@ class CloudDrift:
         m = self._m - line * (line @ self._m) / (line @ line)
         self._m = m
         power = float(m[:2] @ m[:2])
-        if self._fits < 3:
+        if self._fits < 2:
             return None
         var_mean = self._scatter * self.smoothing / (2.0 - self.smoothing)
         self.m_sigma = math.sqrt(self._scatter)
