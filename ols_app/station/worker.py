@@ -241,8 +241,10 @@ class StationWorker:
         self._lost_since = None
         self.servo.reset()
         self._set_mode("track")
-        _log.info("station %s: tracking #%d at (%.1f, %.1f)%s", self.id, self._track_id,
-                  self._track.u, self._track.v, f" as {target}" if target else "")
+        why = "" if det is None else (f" on a detection of score {det.score:.1f}, seen {det.hits} frames"
+                                      f"{', on clear sky' if det.clear_sky else ''}")
+        _log.info("station %s: tracking #%d at (%.1f, %.1f)%s%s", self.id, self._track_id,
+                  self._track.u, self._track.v, f" as {target}" if target else "", why)
         self._report(self._track, t, *self._angles)
 
     def _update_track(self, image, homography, t: float, pan: float, tilt: float) -> None:
@@ -349,8 +351,9 @@ class StationWorker:
             if self._stare_seen:  # a stare left early (a lock, another mode) starts afresh
                 self._stare_seen = {}
             return
-        det = self._best_detection(interior=True)
-        if det is not None and det.score >= self.options.auto_track_score:
+        strong = [d for d in self._lockable() if d.score >= self.options.auto_track_score]
+        if strong:
+            det = max(strong, key=lambda d: d.score)
             self._start_track(self._last_image, self._box_for(det), t, det=det)
             return
         debug = _log.isEnabledFor(logging.DEBUG)
@@ -360,7 +363,8 @@ class StationWorker:
             if debug:
                 axis = _azel(kin.camera_pose(self.geom, *self._angles)[:3, 0])
                 _log.debug("station %s: scan stare %d/%d at t %.2f, axis az %.1f el %.1f deg, %d detections, "
-                           "best (score, az, el deg, clear sky) %s", self.id, self._scan_i + 1, len(self._scan), t,
+                           "best (score, az, el deg, clear sky, frames seen) %s",
+                           self.id, self._scan_i + 1, len(self._scan), t,
                            math.degrees(axis[0]), math.degrees(axis[1]), len(self._stare_seen),
                            sorted(self._stare_seen.values(), reverse=True)[:4])
                 self._stare_seen = {}
@@ -374,8 +378,11 @@ class StationWorker:
         for d in self._detections:
             az, el = (round(math.degrees(x), 2) for x in _azel(self._direction(d.u, d.v)))
             key = (round(az / 0.2), round(el / 0.2))
-            if key not in self._stare_seen or self._stare_seen[key][0] < d.score:
-                self._stare_seen[key] = (round(d.score, 1), az, el, d.clear_sky)
+            seen = self._stare_seen.get(key)
+            if seen is None or seen[0] < d.score or seen[4] < d.hits:
+                best = d.score if seen is None else max(seen[0], d.score)
+                hits = d.hits if seen is None else max(seen[4], d.hits)
+                self._stare_seen[key] = (round(best, 1), az, el, d.clear_sky, hits)
 
     def _scan_config(self) -> ScanConfig:
         if self.options.scan is not None:
@@ -385,18 +392,16 @@ class StationWorker:
             return ScanConfig(half_width=min(math.pi, 0.5 * (hi - lo)), centre=0.5 * (hi + lo))
         return ScanConfig()
 
-    def _best_detection(self, near: np.ndarray | None = None, gate_px: float | None = None,
-                        interior: bool = False) -> Detection | None:
-        dets = self._detections
-        if near is not None and gate_px is not None:
-            dets = [d for d in dets if math.hypot(d.u - near[0], d.v - near[1]) <= gate_px]
-        if interior:
-            dets = [d for d in dets if self._interior(d)]
-        if self._rejected:
-            dets = [d for d in dets if not self._is_rejected(d)]
-        if not dets:
-            return None
-        return max(dets, key=lambda d: d.score)
+    def _lockable(self) -> list[Detection]:
+        """This frame's detections a scan may start a track on: inside the frame and the
+        sky, not where the overview rejected a lock."""
+        dets = [d for d in self._detections if self._interior(d)]
+        return [d for d in dets if not self._is_rejected(d)] if self._rejected else dets
+
+    def _best_detection(self) -> Detection | None:
+        """The strongest of this frame's detections, not where the overview rejected a lock."""
+        dets = [d for d in self._detections if not self._is_rejected(d)] if self._rejected else self._detections
+        return max(dets, key=lambda d: d.score) if dets else None
 
     def _direction(self, u: float, v: float) -> np.ndarray:
         """World ENU unit direction of pixel (u, v) at the unit's current angles."""
@@ -571,8 +576,10 @@ class StationWorker:
         if t - self._settled_at >= self._stare_dwell(self.options.cue_dwell_s):
             if _log.isEnabledFor(logging.DEBUG):
                 near = sorted((self._gate_distance(d), d.score) for d in self._detections)[:3]
-                _log.debug("station %s: cue stare %d/%d at %.0f m, %d detections, nearest (px, score) %s",
-                           self.id, cue["i"] + 1, len(cue["points"]),
+                axis = _azel(kin.camera_pose(self.geom, *self._angles)[:3, 0])
+                _log.debug("station %s: cue stare %d/%d at t %.2f, axis az %.1f el %.1f deg, at %.0f m, "
+                           "%d detections, nearest (px, score) %s", self.id, cue["i"] + 1, len(cue["points"]), t,
+                           math.degrees(axis[0]), math.degrees(axis[1]),
                            float(np.linalg.norm(point - self.geom.position)), len(self._detections),
                            [(round(m, 1), round(s, 1)) for m, s in near])
             cue["i"] = (cue["i"] + 1) % len(cue["points"])
