@@ -37,6 +37,8 @@ from ols_app.overview.views import LogEntry, OverviewSnapshot, RayView, StationV
 _log = logging.getLogger(__name__)
 
 HISTORY_POINTS = 2000
+#: White-acceleration spectral density (m²/s³) of the back end's track filter (see Overview).
+BACKEND_Q = 8.0
 
 
 class _Pending:
@@ -79,7 +81,10 @@ class Overview:
         # fusing on arrival, the other stations' newest bearings are up to a frame old: at
         # the field's 5-10 frames/s that is more than the default 0.1 s of extrapolation,
         # and an epoch short of a station cannot vote a drifting third ray out
-        self.fuser = Fuser(eyes, FusionConfig(max_extrapolation=0.2))
+        # The track filter's white acceleration: a multirotor turns at 3-5 m/s² for a
+        # few seconds (q ~ a² T); the engine's default of 1 m²/s³ made coasting on one
+        # station's bearings overconfident in turns (7 m off at a reported 1.7 m)
+        self.fuser = Fuser(eyes, FusionConfig(max_extrapolation=0.2, q=BACKEND_Q))
         self.tasker = Tasker(self, auto_cue=auto_cue)
         self._clients: dict[str, StationClient] = {}
         self._views: dict[str, StationView] = {

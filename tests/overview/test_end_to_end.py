@@ -61,6 +61,10 @@ def test_track_within_predicted_precision_with_honest_covariance(run):
     d = run["report"]["targets"]["drone1"]
     assert d["matched_track"] is not None, f"logs in {run['logs']}"
     predicted = d["predicted_sigma_median_m"]
+    # the figures, for the README (pytest -s shows them)
+    print(f"\ne2e: RMSE {d['rmse_m']:.2f} m (triangulated {d['rmse_triangulated_m']:.2f}, predicted "
+          f"{d['predicted_sigma_triangulated_median_m']:.2f}, share {d['triangulated_share']:.2f}), "
+          f"NEES mean {d['nees_mean']:.2f}, {100 * d['nees_within_95']:.0f} % inside 95 %")
     # the engine's Cramer-Rao figure for the stations that saw it, with the deployment's
     # angular budget (tracker pixels, PTU steps, heading, level): a few tenths of a metre
     assert predicted is not None and 0.1 < predicted < 3.0
