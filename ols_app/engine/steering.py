@@ -83,9 +83,11 @@ def scan_pattern(geom: UnitGeometry, camera: CameraModel, config: ScanConfig = S
 
 def ray_search_points(origin_other: ArrayLike, direction_other: ArrayLike, station_eye: ArrayLike,
                       camera: CameraModel, range_min: float = 200.0, range_max: float = 4000.0,
-                      overlap: float = 0.3) -> list[FloatArray]:
+                      overlap: float = 0.3, height_band: tuple[float, float] = (20.0, 600.0)) -> list[FloatArray]:
     """World points along another station's bearing ray whose directions, seen from
-    ``station_eye``, are about one field of view apart: the stares of an epipolar search."""
+    ``station_eye``, are about one field of view apart: the stares of an epipolar search.
+    Those at a height (world up, m) inside ``height_band``, where drones fly, come first,
+    the middle of them first; then the rest, nearest the band first."""
     o = np.asarray(origin_other, float)
     d = np.asarray(direction_other, float)
     eye = np.asarray(station_eye, float)
@@ -108,9 +110,14 @@ def ray_search_points(origin_other: ArrayLike, direction_other: ArrayLike, stati
             last = u
     if not np.allclose(out[-1], pts[-1]):
         out.append(pts[-1])
-    # search the middle of the range first: most targets are neither very near nor very far
-    mid = len(out) // 2
-    order = sorted(range(len(out)), key=lambda i: abs(i - mid))
+    # search where drones fly first (a low ray's far end is high above the ground, its
+    # near end in the ground clutter), the middle of that first: most targets are neither
+    # very near nor very far
+    lo, hi = height_band
+    off = [max(lo - float(p[2]), float(p[2]) - hi, 0.0) for p in out]
+    inside = [i for i, o_ in enumerate(off) if o_ == 0.0]
+    mid = (inside[0] + inside[-1]) / 2.0 if inside else (len(out) - 1) / 2.0
+    order = sorted(range(len(out)), key=lambda i: (off[i] > 0.0, off[i], abs(i - mid)))
     return [out[i] for i in order]
 
 

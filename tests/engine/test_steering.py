@@ -85,3 +85,20 @@ def test_servo_follows_a_crossing_target_with_feed_forward():
     app = DEP.station("T1").camera.angle_per_pixel
     assert np.max(errs[-30:]) < 0.5 * app
     assert np.allclose(servo.rate, rate, rtol=0.05)
+
+
+def test_ray_search_looks_where_drones_fly_first():
+    """A low bearing ray climbs with range: its far end is high above anything a drone
+    does. The stares at drone heights come first."""
+    t1, t2 = DEP.station("T1"), DEP.station("T2")
+    target = np.array([600.0, 300.0, 200.0])
+    o = t1.geometry.position
+    d = (target - o) / np.linalg.norm(target - o)
+    pts = ray_search_points(o, d, t2.geometry.position, t2.camera, 200.0, 8000.0)
+    heights = np.array([p[2] for p in pts])
+    inside = (heights >= 20.0) & (heights <= 600.0)
+    assert inside.any() and not inside.all()  # the ray leaves the band
+    first_out = int(np.argmin(inside))
+    assert inside[:first_out].all() and not inside[first_out:].any()  # all the band's stares first
+    outside = np.maximum(20.0 - heights, heights - 600.0)[first_out:]
+    assert np.all(np.diff(outside) >= 0.0)  # then the nearest to it
