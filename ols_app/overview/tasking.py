@@ -27,8 +27,12 @@ FIX_RECENT_S = 10.0
 class Tasker:
     def __init__(self, overview, auto_cue: bool = True, cooldown_s: float = 12.0,
                  ray_range_m: tuple[float, float] = (250.0, 4500.0), max_cued: int = 3,
-                 confirm_timeout_s: float = 50.0, ceiling_m: float = 1000.0):
+                 confirm_timeout_s: float = 50.0, ceiling_m: float = 1000.0, yield_s: float = 10.0):
         self.ov = overview
+        # A station on a lock of its own that nobody has confirmed for this long is taken
+        # for a track two other stations fix: a third station lets the back end catch a
+        # wrong lock there, while a lock nobody else is free to check is worth less.
+        self.yield_s = yield_s
         # A track this far above the deployment's origin is taken for cloud texture that
         # several stations locked onto (a cloud lump triangulates as well as a drone, at
         # the cloud base and the wind's speed): its stations are released.
@@ -130,7 +134,8 @@ class Tasker:
                        and (sid, target) in self._cued and now - self._refreshed.get((sid, target), -1e9) >= 1.0]
             candidates = [sid for sid, v in views.items()
                           if sid not in seeing and v.link == "up" and v.status is not None
-                          and v.status.mode == "scan"
+                          and (v.status.mode == "scan" or (len(seeing) == 2 and v.status.mode == "track"
+                                                           and self._yielding(sid, now)))
                           and now - self._cued.get((sid, target), -1e9) > self.cooldown_s]
             if not candidates and not refresh:
                 continue
@@ -155,6 +160,18 @@ class Tasker:
                     self._cue(sid, target, now, ray={"origin": origin.tolist(), "direction": d.tolist(),
                                                      "range_min": self.ray_range_m[0],
                                                      "range_max": self.ray_range_m[1]}, why=f"bearing of {src}")
+
+    def _yielding(self, sid: str, now: float) -> bool:
+        """True when everything the station sees is a lock of its own alone, not the
+        operator's, that no other station has confirmed for ``yield_s``."""
+        clock = self.ov.clock()
+        mine = [t for t, per in self._latest.items() if sid in per and clock - per[sid].t < RECENT_S]
+        for t in mine:
+            seeing = {s for s, o in self._latest[t].items() if clock - o.t < RECENT_S}
+            since = self._alone_since.get(t)
+            if seeing != {sid} or t in self._manual or since is None or now - since < self.yield_s:
+                return False
+        return bool(mine)
 
     def _above_ceiling(self, target: str, seeing: set, tracks: dict) -> bool:
         track = self._track_for(target, tracks)

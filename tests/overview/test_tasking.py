@@ -37,6 +37,7 @@ class StandIn:
         self.observe: np.ndarray | None = None
         self.offset = 0.0  # rad added to the azimuth it reports (a wrong lock)
         self.target: str | None = None  # the global id a cued station's observations carry
+        self.mode = "scan"  # the mode its status reports
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -50,7 +51,7 @@ class StandIn:
                 self.commands.append(cmd)
                 self.server.reply(ident, Reply(station=self.id, t=now, id=cmd.id, ok=True, error=None, result={}))
             if k % 5 == 0:
-                self.server.publish(Status(station=self.id, t=now, mode="scan", devices={}, gps=None,
+                self.server.publish(Status(station=self.id, t=now, mode=self.mode, devices={}, gps=None,
                                            clock={"source": "system"}, pan=0.0, tilt=0.0, pan_rate=0.0,
                                            tilt_rate=0.0, az=0.0, el=0.0, fps=10.0, track=None, seq_last=0))
             if self.observe is not None:
@@ -182,3 +183,25 @@ def test_a_station_that_lost_the_target_is_cued_back_by_the_recent_fix(stand_ins
     # by the track's position (fixed a moment ago), not along T1's ray, which O would search
     assert again.args.get("position") is not None and again.args.get("ray") is None
     assert np.linalg.norm(np.asarray(again.args["position"]) - TARGET) < 5.0
+
+
+def test_a_lone_lock_nobody_confirms_yields_its_station_to_a_track_two_others_fix(stand_ins):
+    """T2 holds a lock of its own that nobody is free to check; O and T1 fix a track. After
+    the yield time T2 is cued to that track, so that three stations hold it (the
+    back end can then catch a wrong lock there)."""
+    ov, st = stand_ins
+    ov.tasker.yield_s = 2.5
+    st["T3"].mode = st["T2"].mode = "track"  # busy: T3 with nothing, T2 with its own lock (below)
+    st["T1"].observe = TARGET
+    assert _until(lambda: any(e["kind"] == "discovered" for e in ov.snapshot().events), 5.0)
+    target = next(e["target"] for e in ov.snapshot().events if e["kind"] == "discovered")
+    st["O"].target, st["O"].observe = target, TARGET  # cued, O found T1's target
+    assert _until(lambda: any({"O", "T1"} <= set(t.stations) for t in ov.snapshot().tracks), 8.0), "no fix"
+    st["T2"].observe = TARGET + np.array([400.0, -300.0, 100.0])
+
+    def cued_to_track():
+        return [c for c in st["T2"].sent("cue") if c.args.get("target") == target]
+    time.sleep(1.0)
+    assert not cued_to_track()  # not at once: its lock had its time to be confirmed first
+    assert _until(cued_to_track, 6.0), "the lone lock never gave its station up"
+    assert not st["T3"].sent("cue")  # a station busy with nothing of its own alone is left alone
