@@ -14,12 +14,13 @@ the frames by Gauss-Newton (Lucas-Kanade) on two degrees of freedom, on a quarte
 smoothed copy of the sky, between frames ``lag`` apart (a few tenths of a pixel a frame
 grow to a measurable shift), the pan-tilt unit's own rotation compensated. Clouds near
 the horizon barely move and those overhead fastest, as the model says; the sky's smooth
-gradient and the ground (off the caller's mask) do not move with them and are left out
-of the fit (the first is too smooth to weigh, the second is masked).
+gradient and the ground do not move with them and are left out of the fit (only pixels
+whose gradient stands well above the frame's typical one count; the ground is off the
+caller's mask).
 
-The per-frame estimate is smoothed over time (the wind is steady over seconds) and shrunk
-towards zero by its own uncertainty, so clear sky, which holds no texture to measure,
-gives no motion rather than noise.
+The fits (every other frame) are smoothed over time (the wind is steady over seconds)
+and shrunk towards zero by their own scatter, so clear sky, which holds no texture to
+measure, gives no motion rather than noise.
 """
 from __future__ import annotations
 
