@@ -7,22 +7,23 @@ Two detectors share one measurement:
   frame through the 3x3 binomial matched filter, minus the local sky, thresholded in
   units of the local deviation; the local sky is the quietest of four boxes round the
   pixel (:func:`~ols_app.engine.vision.background.spatial_maps`).
-- :class:`SkyDetector`, temporal, for a stream: the residual against a per-pixel running
-  mean (:class:`~ols_app.engine.vision.background.SkyBackground`, compensated for the
-  pan-tilt unit's rotation and, given the horizon line, for the clouds' drift,
-  :mod:`~ols_app.engine.vision.clouddrift`), through the same filter, thresholded in units of its local
-  deviation. A candidate must be a compact blob off the image's edge, and a blob in the
-  frame itself (not a hole the mean remembers: a ghost, or the mean lagging behind a
-  drifting cloud). It is confirmed when seen in M of N consecutive frames within a small
-  gate (position + velocity: noise, single-frame spikes and flicker are not), and only
-  once it has moved steadily against the background, or sits still and is strong. On
-  clear sky (the background round it smooth and quiet,
-  :meth:`~ols_app.engine.vision.background.SkyBackground.textured`) a short straight-line
-  fit suffices (five positions) and the background neither learns its mean nor its
-  deviation under it before it is confirmed, so a target found late does not raise its
-  own threshold; over clouds a longer fit at a higher rate is needed (ten positions for a
-  diffuse blob: the centroid of a cloud feature wanders), and not while it moves with most
-  other candidates there (the clouds, with the wind).
+- :class:`SkyDetector`, temporal, for a stream: the residual against a per-pixel
+  running mean (:class:`~ols_app.engine.vision.background.SkyBackground`, compensated
+  for the pan-tilt unit's rotation and, given the horizon line, for the clouds' drift,
+  :mod:`~ols_app.engine.vision.clouddrift`), through the same filter, thresholded in
+  units of its local deviation. A candidate must be a compact blob off the image's
+  edge, and a blob in the frame itself (not a hole the mean remembers: a ghost, or the
+  mean lagging behind a drifting cloud). It is confirmed when seen in M of N
+  consecutive frames within a small gate (position + velocity: noise, single-frame
+  spikes and flicker are not), and only once it has moved steadily against the
+  background, or sits still and is strong. On clear sky (the background round it
+  smooth and quiet, :meth:`~ols_app.engine.vision.background.SkyBackground.textured`)
+  a short straight-line fit suffices (five positions) and the background neither
+  learns its mean nor its deviation under it before it is confirmed, so a target found
+  late does not raise its own threshold; over clouds a longer fit at a higher rate is
+  needed (ten positions for a diffuse blob: the centroid of a cloud feature wanders),
+  and not while it moves with the clouds (the cloud layer's fitted drift where it is;
+  without a horizon line, most other candidates there).
 
 Measurement of a candidate (the component of pixels above threshold): the sub-pixel
 centroid is a Gaussian-windowed centroid of the residual, iterated (unbiased for a
@@ -812,6 +813,22 @@ class SkyDetector:
         bg = self.background
         return bg.mean is not None and bg.ready and bg.textured(t.u, t.v)
 
+    @staticmethod
+    def _with_layer(fits: list[tuple[_Track, tuple[NDArray[np.float64], float, float] | None]],
+                    drift: NDArray[np.float64]) -> None:
+        """With the cloud layer's motion known (fitted to the whole sky): a candidate over
+        structure moving with the layer where it is moves with the clouds. Candidates that
+        merely move alike (several targets, or all of them with the turning unit) are not
+        taken for a wind then."""
+        for t, f in fits:
+            t.cloudlike = False
+            if f is None:
+                continue
+            p = np.array([t.u, t.v])
+            w = warp_points(drift, p) - p
+            if np.all(np.isfinite(w)):
+                t.cloudlike = float(np.hypot(*(f[0] - w))) < max(0.75 * float(np.hypot(*w)), 3.0 * f[1], 0.1)
+
     def _wind(self, fits: list[tuple[_Track, tuple[NDArray[np.float64], float, float] | None]]) -> None:
         """Without the cloud layer's motion: when several candidates over structure move
         alike (the median of their velocities, not still), those moving with them are
@@ -906,20 +923,7 @@ class SkyDetector:
             t.cluttered = t.cluttered or t.textured
         fits = [(t, t.fit() if t.textured else None) for t in tracks]
         if self._drift is not None:
-            # the cloud layer's motion is known (fitted to the whole sky): a candidate over
-            # structure moving with it where it is moves with the clouds. Candidates that
-            # merely move alike (several targets, or all of them with the turning unit)
-            # are not taken for a wind then.
-            moved = [(t, f) for t, f in fits if f is not None]
-            if moved:
-                p = np.array([[t.u, t.v] for t, _ in moved])
-                flow = warp_points(self._drift, p) - p
-                for (t, f), w in zip(moved, flow):
-                    gap = float(np.hypot(*(f[0] - w))) if np.all(np.isfinite(w)) else math.inf
-                    t.cloudlike = gap < max(0.75 * float(np.hypot(*w)), 3.0 * f[1], 0.1)
-            for t, f in fits:
-                if f is None:
-                    t.cloudlike = False
+            self._with_layer(fits, self._drift)
         else:
             self._wind(fits)
         keep = []
