@@ -389,11 +389,10 @@ class SkyBackground:
             pending = self._pending if h is None else h @ self._pending @ np.linalg.inv(h)
             self._pending = d @ pending
         if not self.ready:
-            step = None
+            # the warm-up frames are warped once, at the start: carry each into this view
             if self.moving or d is not None:
-                step = (np.eye(3) if h is None else h) if d is None else d @ (np.eye(3) if h is None else h)
+                step = self._pending @ (np.eye(3) if h is None else h)
                 self._pending = np.eye(3)
-            if step is not None:
                 self._warm = [(f, step if t is None else step @ t, ex) for f, t, ex in self._warm]
             return
         # a still view's mean follows the clouds in steps of a fraction of a pixel (each

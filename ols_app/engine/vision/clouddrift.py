@@ -89,14 +89,18 @@ class CloudDrift:
     def reset(self) -> None:
         """Forget the stream."""
         # small frames, each with the homography from its view to the newest frame's (small px)
-        self._frames: deque[tuple[NDArray[np.float32], FloatArray, NDArray[np.float32] | None]] = deque()
+        self._frames: deque[tuple[NDArray[np.float32], FloatArray]] = deque()
         self._m: FloatArray | None = None  # smoothed per-frame m, full-size pixels (homogeneous)
         self._scatter = 0.0  # mean square of the fits' deviation from it (x, y)
         self._fits = 0  # fits since the first
         self._count = 0  # frames seen
-        self.m_sigma = math.inf  # one fit's scatter (1-sigma of m's x, y), full-size px
         self.shape: tuple[int, int] | None = None
         self._grid: tuple[NDArray[np.float32], NDArray[np.float32]] | None = None
+
+    @property
+    def m_sigma(self) -> float:
+        """One fit's scatter about the smoothed drift (1-sigma of m's x, y, full-size px)."""
+        return math.sqrt(self._scatter) if self._fits else math.inf
 
     def _small(self, image: NDArray[Any]) -> NDArray[np.float32]:
         rows, cols = image.shape
@@ -121,11 +125,11 @@ class CloudDrift:
         h = None if homography is None else check_homography(homography)
         hs = np.eye(3) if h is None else scaled_homography(h, sx, sy)
         # every kept frame's view carried into this one
-        self._frames = deque(((f, hs @ t, m) for f, t, m in self._frames), maxlen=self.lag + 1)
+        self._frames = deque(((f, hs @ t) for f, t in self._frames), maxlen=self.lag + 1)
         msk = None
         if mask is not None:
             msk = cv2.resize(mask.view(np.uint8), (sc, sr), interpolation=cv2.INTER_AREA)
-        self._frames.append((small, np.eye(3), msk))
+        self._frames.append((small, np.eye(3)))
         if self._m is not None and h is not None:
             # m is a point on the horizon: it turns with the view
             self._m = h @ self._m
@@ -139,7 +143,7 @@ class CloudDrift:
         self._count += 1
         # the wind is steady over seconds: a fit every other frame follows it
         if len(self._frames) > self.lag and self._count % 2 == 0:
-            old, t_old, _ = self._frames[0]
+            old, t_old = self._frames[0]
             m_s = self._fit(old, t_old, small, line_s, msk)
             if m_s is not None:
                 # per frame, in full-size pixels: m_full = S^-1 m_small
@@ -165,7 +169,6 @@ class CloudDrift:
         if self._fits < 2:
             return None
         var_mean = self._scatter * self.smoothing / (2.0 - self.smoothing)
-        self.m_sigma = math.sqrt(self._scatter)
         gain = max(0.0, 1.0 - 4.0 * var_mean / power) if power > 0.0 else 0.0
         return np.eye(3) + gain * np.outer(m, line)
 
