@@ -108,7 +108,7 @@ class StationWorker:
         self._shape: tuple[int, ...] | None = None
         self._mask: np.ndarray | None = None
         self._rejected: list[tuple[np.ndarray, float]] = []  # (world direction, until) the overview rejected
-        self._stare_seen: dict = {}  # debug log: what the current scan stare has seen
+        self._stare_seen: dict = {}  # debug log: what the current scan or cue stare has seen
         self._mask_pose: np.ndarray | None = None
         self._last_image: np.ndarray | None = None
         self._last_frame_id = -1
@@ -127,6 +127,7 @@ class StationWorker:
         self._goal: tuple[float, float] | None = None
         self._goal_t = 0.0
         self._settled_at: float | None = None
+        self._stare_looked = 0  # frames the detector has looked at since the PTU settled
         self._cue: dict | None = None
         self._cue_points: list[np.ndarray] = []
         self._appearance: AppearanceModel | None = None
@@ -181,6 +182,7 @@ class StationWorker:
             # the horizon line lets the detector's background follow the clouds' drift
             self._detections = self.detector.update(image, homography=homography, mask=mask,
                                                     horizon=horizon_line(self.camera, pose))
+            self._stare_looked += 1
         self._last_image, self._last_frame_id, self._last_t = image, frame.frame_id, t
         self._count_fps(t)
         if self.tracker is not None:
@@ -319,6 +321,8 @@ class StationWorker:
         self._goal = (pan, tilt)
         self._goal_t = self.clock()
         self._settled_at = None
+        self._stare_looked = 0
+        self._stare_seen = {}  # a new stare (the debug log's)
         self._rates = (0.0, 0.0)
         try:
             self.devices.ptu.move_to(pan, tilt, wait=False)
@@ -348,8 +352,6 @@ class StationWorker:
             self._go(self._scan[0].pan, self._scan[0].tilt)
             return
         if not self._arrived(t):
-            if self._stare_seen:  # a stare left early (a lock, another mode) starts afresh
-                self._stare_seen = {}
             return
         strong = [d for d in self._lockable() if d.score >= self.options.auto_track_score]
         if strong:
@@ -359,7 +361,7 @@ class StationWorker:
         debug = _log.isEnabledFor(logging.DEBUG)
         if debug:
             self._note_stare_detections()
-        if t - self._settled_at >= self._stare_dwell(self._scan[self._scan_i].dwell):
+        if self._stare_over(t, self._scan[self._scan_i].dwell):
             if debug:
                 axis = _azel(kin.camera_pose(self.geom, *self._angles)[:3, 0])
                 _log.debug("station %s: scan stare %d/%d at t %.2f, axis az %.1f el %.1f deg, %d detections, "
@@ -367,7 +369,6 @@ class StationWorker:
                            self.id, self._scan_i + 1, len(self._scan), t,
                            math.degrees(axis[0]), math.degrees(axis[1]), len(self._stare_seen),
                            sorted(self._stare_seen.values(), reverse=True)[:4])
-                self._stare_seen = {}
             self._scan_i = (self._scan_i + 1) % len(self._scan)
             s = self._scan[self._scan_i]
             self._go(s.pan, s.tilt)
@@ -383,6 +384,15 @@ class StationWorker:
                 best = d.score if seen is None else max(seen[0], d.score)
                 hits = d.hits if seen is None else max(seen[4], d.hits)
                 self._stare_seen[key] = (round(best, 1), az, el, d.clear_sky, hits)
+
+    def _note_cue_detections(self) -> None:
+        """For the debug log: each object a cue stare has seen (by pixel, to 8 px: the view
+        is still), with its least distance from where the cue says, best score and frames."""
+        for d in self._detections:
+            key = (round(d.u / 8.0), round(d.v / 8.0))
+            miss, score, hits = self._stare_seen.get(key, (math.inf, 0.0, 0))
+            self._stare_seen[key] = (min(miss, round(self._gate_distance(d), 1)), max(score, round(d.score, 1)),
+                                     max(hits, d.hits))
 
     def _scan_config(self) -> ScanConfig:
         if self.options.scan is not None:
@@ -547,15 +557,14 @@ class StationWorker:
         tt = np.clip(np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0, 1)
         return float(np.min(np.linalg.norm(a + tt[:, None] * ab - p, axis=1)))
 
-    def _stare_dwell(self, nominal: float) -> float:
-        """How long a stare lasts (s): its nominal time, and at least the detector's warm-up
-        after the slew plus ``stare_detect_frames`` frames to find and confirm a target in
-        at the frame rate the station reaches (a loaded station at 5 frames/s had half a
-        frame left of a 2.5 s stare and found nothing)."""
-        if self._fps <= 0:
-            return nominal
+    def _stare_over(self, t: float, nominal: float) -> bool:
+        """A stare ends after its nominal time and once the detector has looked at its
+        warm-up plus ``stare_detect_frames`` frames since the PTU settled. Counted in
+        frames, not time at a frame rate: a loaded station drops frames (the demo's four
+        stations and console on two cores had a third of a stare's frames left and found
+        nothing, while the rate, measured over cheap slewing frames too, looked normal)."""
         frames = self.detector.config.min_age_frames + self.options.stare_detect_frames
-        return max(nominal, frames / self._fps)
+        return t - self._settled_at >= nominal and self._stare_looked >= frames
 
     def _cue_step(self, t: float) -> None:
         cue = self._cue
@@ -573,15 +582,17 @@ class StationWorker:
             self._start_track(self._last_image, self._box_for(det), t, target=cue["target"], det=det)
             self._cue = None
             return
-        if t - self._settled_at >= self._stare_dwell(self.options.cue_dwell_s):
-            if _log.isEnabledFor(logging.DEBUG):
-                near = sorted((self._gate_distance(d), d.score) for d in self._detections)[:3]
+        debug = _log.isEnabledFor(logging.DEBUG)
+        if debug:
+            self._note_cue_detections()
+        if self._stare_over(t, self.options.cue_dwell_s):
+            if debug:
                 axis = _azel(kin.camera_pose(self.geom, *self._angles)[:3, 0])
                 _log.debug("station %s: cue stare %d/%d at t %.2f, axis az %.1f el %.1f deg, at %.0f m, "
-                           "%d detections, nearest (px, score) %s", self.id, cue["i"] + 1, len(cue["points"]), t,
-                           math.degrees(axis[0]), math.degrees(axis[1]),
-                           float(np.linalg.norm(point - self.geom.position)), len(self._detections),
-                           [(round(m, 1), round(s, 1)) for m, s in near])
+                           "%d frames, %d objects, nearest the cue (px off, score, frames seen) %s",
+                           self.id, cue["i"] + 1, len(cue["points"]), t, math.degrees(axis[0]),
+                           math.degrees(axis[1]), float(np.linalg.norm(point - self.geom.position)),
+                           self._stare_looked, len(self._stare_seen), sorted(self._stare_seen.values())[:3])
             cue["i"] = (cue["i"] + 1) % len(cue["points"])
             _, a = cue["points"][cue["i"]]
             self._go(a.pan, a.tilt)
