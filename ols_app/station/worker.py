@@ -243,10 +243,13 @@ class StationWorker:
         self._lost_since = None
         self.servo.reset()
         self._set_mode("track")
-        why = "" if det is None else (f" on a detection of score {det.score:.1f}, seen {det.hits} frames"
+        why = "" if det is None else (f" on a detection of score {det.score:.1f}, seen {det.hits} frames, moving "
+                                      f"({det.velocity[0]:.2f}, {det.velocity[1]:.2f}) px/frame"
                                       f"{', on clear sky' if det.clear_sky else ''}")
-        _log.info("station %s: tracking #%d at (%.1f, %.1f)%s%s", self.id, self._track_id,
-                  self._track.u, self._track.v, f" as {target}" if target else "", why)
+        axis = _azel(kin.camera_pose(self.geom, *self._angles)[:3, 0])
+        _log.info("station %s: tracking #%d at (%.1f, %.1f)%s%s; t %.2f, axis az %.1f el %.1f deg", self.id,
+                  self._track_id, self._track.u, self._track.v, f" as {target}" if target else "", why, t,
+                  math.degrees(axis[0]), math.degrees(axis[1]))
         self._report(self._track, t, *self._angles)
 
     def _update_track(self, image, homography, t: float, pan: float, tilt: float) -> None:
@@ -387,12 +390,13 @@ class StationWorker:
 
     def _note_cue_detections(self) -> None:
         """For the debug log: each object a cue stare has seen (by pixel, to 8 px: the view
-        is still), with its least distance from where the cue says, best score and frames."""
+        is still), with its least distance from where the cue says, best score, frames and
+        last image motion (px/frame)."""
         for d in self._detections:
             key = (round(d.u / 8.0), round(d.v / 8.0))
-            miss, score, hits = self._stare_seen.get(key, (math.inf, 0.0, 0))
+            miss, score, hits, _ = self._stare_seen.get(key, (math.inf, 0.0, 0, None))
             self._stare_seen[key] = (min(miss, round(self._gate_distance(d), 1)), max(score, round(d.score, 1)),
-                                     max(hits, d.hits))
+                                     max(hits, d.hits), tuple(round(x, 2) for x in d.velocity))
 
     def _scan_config(self) -> ScanConfig:
         if self.options.scan is not None:
@@ -589,7 +593,7 @@ class StationWorker:
             if debug:
                 axis = _azel(kin.camera_pose(self.geom, *self._angles)[:3, 0])
                 _log.debug("station %s: cue stare %d/%d at t %.2f, axis az %.1f el %.1f deg, at %.0f m, "
-                           "%d frames, %d objects, nearest the cue (px off, score, frames seen) %s",
+                           "%d frames, %d objects, nearest the cue (px off, score, frames seen, px/frame) %s",
                            self.id, cue["i"] + 1, len(cue["points"]), t, math.degrees(axis[0]),
                            math.degrees(axis[1]), float(np.linalg.norm(point - self.geom.position)),
                            self._stare_looked, len(self._stare_seen), sorted(self._stare_seen.values())[:3])

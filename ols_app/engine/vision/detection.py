@@ -78,6 +78,7 @@ class Detection:
     contrast: float  # signed mean difference to background, DN (dark target < 0)
     hits: int = 1  # frames it was confirmed over
     clear_sky: bool = False  # its candidate was never seen over structure (clouds, edges)
+    velocity: tuple[float, float] = (0.0, 0.0)  # px per frame (of those given to update), ego-motion removed
 
 
 # ---------------------------------------------------------------------- configuration
@@ -511,11 +512,13 @@ def detect_blobs(
     return out
 
 
-def _shifted(d: Detection, du: float, dv: float, hits: int | None = None, clear_sky: bool | None = None) -> Detection:
+def _shifted(d: Detection, du: float, dv: float, hits: int | None = None, clear_sky: bool | None = None,
+             velocity: tuple[float, float] | None = None) -> Detection:
     x, y, w, h = d.box
     return Detection(u=d.u + du, v=d.v + dv, size_px=d.size_px, area_px=d.area_px, score=d.score,
                      sigma_px=d.sigma_px, box=(x + du, y + dv, w, h), contrast=d.contrast,
-                     hits=d.hits if hits is None else hits, clear_sky=d.clear_sky if clear_sky is None else clear_sky)
+                     hits=d.hits if hits is None else hits, clear_sky=d.clear_sky if clear_sky is None else clear_sky,
+                     velocity=d.velocity if velocity is None else velocity)
 
 
 # ---------------------------------------------------------------------- temporal confirmation
@@ -561,6 +564,11 @@ class _Track:
         fit = p[:, 1:].mean(axis=0) + np.outer(t, vel)
         scatter = max(float(np.sqrt(np.mean((p[:, 1:] - fit) ** 2) * len(p) / max(len(p) - 2, 1))), 0.1)
         return vel, scatter / math.sqrt(stt), float(p[-1, 0] - p[0, 0])
+
+    def velocity(self) -> tuple[float, float]:
+        """px/frame: the straight-line fit's over its last positions, else the tracking filter's."""
+        got = self.fit(min_points=3)
+        return (float(got[0][0]), float(got[0][1])) if got is not None else (self.vu, self.vv)
 
     def still(self, max_rate: float) -> bool:
         """True when its fitted speed is below max_rate px/frame (or not significant)."""
@@ -968,8 +976,8 @@ class SkyDetector:
             keep.append(t)
         self._tracks = keep
         seen = [t for t in keep if t.det is not None]
-        self._candidates = [_shifted(t.det, 0.0, 0.0, hits=t.hits, clear_sky=t.temporal and not t.cluttered)
-                            for t in seen]
+        self._candidates = [_shifted(t.det, 0.0, 0.0, hits=t.hits, clear_sky=t.temporal and not t.cluttered,
+                                     velocity=t.velocity()) for t in seen]
         out = [c for t, c in zip(seen, self._candidates) if t.confirmed]
         out.sort(key=lambda d: -d.score)
         return out

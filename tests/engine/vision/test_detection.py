@@ -38,7 +38,7 @@ def _nearest(dets, c):
 
 
 def test_finds_the_target_where_it_is_with_an_honest_sigma():
-    found, z = 0, []
+    found, z, vel = 0, [], []
     frames = 0
     for seed, (size, cnr) in enumerate(((2.0, 6.0), (3.0, 5.0), (2.5, 8.0))):
         seq = make_sequence(n_frames=60, width=W, height=H, target_px=size, cnr=cnr, clouds=False,
@@ -53,7 +53,10 @@ def test_finds_the_target_where_it_is_with_an_honest_sigma():
                 assert d.contrast < 0.0  # a dark target
                 assert d.score > 4.5 and d.hits >= 3
                 assert 1.0 < d.size_px < 6.0
+                vel.append(d.velocity)
     assert found / frames > 0.95
+    # its image motion, px/frame, as the sequence moves it
+    assert np.allclose(np.median(np.array(vel), axis=0), (0.7, -0.3), atol=0.05)
     z = np.array(z)
     # normalised errors per axis: unit variance if sigma_px is honest (chi2 with N dof)
     assert 0.6 < float(np.mean(z * z)) < 1.6
