@@ -293,3 +293,15 @@ def test_open_ptu_schemes_and_errors():
         open_ptu("serial:///dev/ttyNOPE0")
     with pytest.raises(DeviceError, match="127.0.0.1:1"):
         open_ptu("socket://127.0.0.1:1")
+
+
+def test_health_is_judged_on_the_stations_clock(emu70):
+    # a station on a simulated (or any non-host) clock: its positions are fresh on that
+    # clock, however far it is from the host's (the demo's runs in June)
+    start = time.time()
+    clock = lambda: time.time() - start + 1.78e9  # noqa: E731
+    with PtuD46(emu70.uri, poll_hz=50, clock=clock) as ptu:
+        time.sleep(0.3)
+        h = ptu.health
+        assert h.health is Health.OK, h
+        assert abs(ptu.angles()[2] - clock()) < 1.0

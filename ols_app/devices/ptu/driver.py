@@ -112,7 +112,7 @@ class PtuD46(PanTilt):
         n = max(16, int(history_s * max(poll_hz, 20.0)))
         self._history = AngleHistory(n, max_extrapolation, max_gap)
         max_age = max(1.0, 5.0 / poll_hz) if poll_hz > 0 else float("inf")
-        self._health: LastGood[tuple[float, float]] = LastGood(max_age=max_age)
+        self._health: LastGood[tuple[float, float]] = LastGood(max_age=max_age, clock=clock)
         self._poller: threading.Thread | None = None
         self._stop = threading.Event()
         self._closed = False
