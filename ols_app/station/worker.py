@@ -227,7 +227,7 @@ class StationWorker:
                 box = self._box_for(det)
             else:
                 probe = LongTermTracker()
-                got = probe.init(image, inner)
+                got = probe.init(image, inner, frame=self._last_frame_id)
                 if probe.point_mode:
                     tracker, first = probe, got
         if tracker is None:
@@ -236,7 +236,8 @@ class StationWorker:
             if det is not None:
                 hints = {"polarity": -1 if det.contrast < 0 else 1,
                          "point_px": float(det.size_px) if det.size_px < tracker.config.point_target_px else None}
-            first = tracker.init(image, box, **hints)  # a bad box raises here, leaving the old state as it was
+            # frame numbers let the tracker's motion model step over frames this station dropped
+            first = tracker.init(image, box, frame=self._last_frame_id, **hints)  # a bad box raises here
         self.tracker, self._track = tracker, first
         self._track_id += 1
         self._target = target
@@ -253,7 +254,7 @@ class StationWorker:
         self._report(self._track, t, *self._angles)
 
     def _update_track(self, image, homography, t: float, pan: float, tilt: float) -> None:
-        result = self.tracker.update(image, homography=homography)
+        result = self.tracker.update(image, homography=homography, frame=self._last_frame_id)
         self._track = result
         if result.state is TrackState.LOST:
             if self._lost_since is None:

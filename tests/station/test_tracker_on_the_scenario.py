@@ -9,6 +9,7 @@ dark cloud lane): whenever it claims the target it must be on it, and it must ho
 for most of the run.
 """
 import math
+import random
 import time
 from pathlib import Path
 
@@ -83,6 +84,33 @@ def test_the_drone_in_front_of_clouds_is_held_and_never_traded_for_cloud_texture
         assert err < 3.0, f"{station} frame {k}: {r.state.value} {err:.1f} px off the drone"
         held += 1
     assert held >= held_share * (len(seq) - 1), f"{station}: held {held} of {len(seq) - 1} frames"
+
+
+def test_a_loaded_station_dropping_frames_keeps_the_drone():
+    # T1 just after its scan's lock 10 s in: the drone crosses its view at 2.5 px a frame.
+    # A loaded station (the demo's four on two cores) hands the tracker one frame in two
+    # or more; given the camera's frame numbers, its motion model steps over the gaps.
+    # (Stepping one frame per update it fell 16 px behind and slid onto cloud texture.)
+    seq = _follow("T1", 10.35, 60)
+    image, _, (u, v) = seq[0]
+    tracker = LongTermTracker()
+    tracker.init(image, (u - 5, v - 5, 10, 10), polarity=-1, point_px=3.0, frame=0)
+    h_since = np.eye(3)
+    held, given = 0, 0
+    drops = random.Random(3)  # half the frames dropped, at random
+    for k, (image, h, (u, v)) in enumerate(seq[1:], start=1):
+        h_since = (np.eye(3) if h is None else h) @ h_since  # the unit's motion since the last frame given
+        if drops.random() > 0.5:
+            continue
+        r = tracker.update(image, homography=h_since, frame=k)
+        h_since = np.eye(3)
+        given += 1
+        if r.state is TrackState.LOST:
+            continue
+        err = math.hypot(r.u - u, r.v - v)
+        assert err < 3.0, f"frame {k}: {r.state.value} {err:.1f} px off the drone"
+        held += 1
+    assert held >= 0.9 * given, f"held {held} of {given} frames"
 
 
 def test_hints_are_checked():

@@ -54,6 +54,11 @@ from ols_app.engine.vision.labels import Box, iou
 __all__ = ["TrackState", "TrackResult", "TrackerConfig", "LongTermTracker"]
 
 
+# a gap of more frames than this (a stall) is carried as this many: beyond it the motion
+# model's guess is worth no more than the search it widens to
+MAX_FRAME_STEP = 8
+
+
 class TrackState(str, Enum):
     TRACKING = "TRACKING"
     LOST = "LOST"
@@ -278,7 +283,9 @@ class _Motion:
         m.x, m.P, m.q_scale, m._nis = self.x.copy(), self.P.copy(), self.q_scale, self._nis
         return m
 
-    def predict(self, h: NDArray | None, accel: float, damping: float = 1.0) -> None:
+    def predict(self, h: NDArray | None, accel: float, damping: float = 1.0, steps: int = 1) -> None:
+        """Into the next frame given to the tracker, ``steps`` camera frames on (the ones
+        between were dropped): ``h`` maps the last frame's pixels to it."""
         if h is not None:
             j = _h_jacobian(h, self.x[0], self.x[1])
             self.x[0], self.x[1] = _apply_h(h, self.x[0], self.x[1])
@@ -287,10 +294,11 @@ class _Motion:
             t[:2, :2] = j
             t[2:, 2:] = j
             self.P = t @ self.P @ t.T
+        n = max(int(steps), 1)
         f = np.eye(4)
-        f[0, 2] = f[1, 3] = 1.0
-        f[2, 2] = f[3, 3] = damping
-        q1 = self.q_scale * accel ** 2 * np.array([[0.25, 0.5], [0.5, 1.0]])
+        f[0, 2] = f[1, 3] = float(sum(damping ** k for k in range(n)))
+        f[2, 2] = f[3, 3] = damping ** n
+        q1 = self.q_scale * accel ** 2 * np.array([[0.25 * n ** 4, 0.5 * n ** 3], [0.5 * n ** 3, float(n * n)]])
         q = np.zeros((4, 4))
         q[np.ix_([0, 2], [0, 2])] = q1
         q[np.ix_([1, 3], [1, 3])] = q1
@@ -503,7 +511,9 @@ class LongTermTracker:
     # ------------------------------------------------------------------ per frame
     def update(self, image, homography=None, frame: int | None = None) -> TrackResult:
         """Track into the next frame. ``homography`` maps the previous frame's pixels to this
-        frame's (pan-tilt motion), or None for a still camera."""
+        frame's (pan-tilt motion), or None for a still camera. ``frame``: the camera's frame
+        number (as given to init); a jump over frames the caller dropped carries the motion
+        model that many frames on (a loaded station skips some), else one frame is assumed."""
         if self._model is None:
             raise VisionError("update before init: call init(image, box) or from_appearance first")
         gray = _as_gray(image)
@@ -515,6 +525,7 @@ class LongTermTracker:
         self._shape = gray.shape
         hmat = _check_homography(homography)
         self._ego = self._ego or hmat is not None
+        steps = 1 if frame is None else min(max(int(frame) - self._frame, 1), MAX_FRAME_STEP)
         self._frame = self._frame + 1 if frame is None else int(frame)
         was_lost = self._state == TrackState.LOST
         if self._motion is not None:
@@ -524,7 +535,7 @@ class LongTermTracker:
                 damping = 1.0 if self._lost_frames < 12 else 0.9
             else:
                 damping = 0.8 if (was_lost or self._coast > 0) else 1.0
-            self._motion.predict(hmat, self._accel(), damping)
+            self._motion.predict(hmat, self._accel(), damping, steps)
         meas = self._measure(gray, hmat, was_lost)
         self._prev = gray
         if meas is not None:
