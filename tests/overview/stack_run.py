@@ -28,7 +28,10 @@ def _wait(pred, timeout: float, step: float = 0.1):
 
 
 def select_track_kill_restart(sc, logs: Path, rec: Path, stations: list[str], *, scale: float, fps: float,
-                              start_offset_s: float, handoff_wait_s: float, track_s: float) -> dict:
+                              start_offset_s: float, handoff_wait_s: float, track_s: float,
+                              kill_by_s: float | None = None) -> dict:
+    """``kill_by_s``: scenario time by which the kill comes, three stations on the track
+    or not (the two left must still see the drone for the check after it)."""
     stack = SimStack(sc, scale=scale, fps=fps, log_dir=logs, stations=stations, record_dir=rec,
                      start_offset_s=start_offset_s)
     out: dict = {"logs": logs, "rec": rec, "sc": sc, "stations": stations}
@@ -52,7 +55,8 @@ def select_track_kill_restart(sc, logs: Path, rec: Path, stations: list[str], *,
 
         # reliability: a worker killed mid-run, one of a track's three stations if it gets
         # three (then two keep triangulating), else the cued one
-        three = _wait(lambda: [t for t in fused() if len(t.stations) >= 3], 40.0, 0.5)
+        wait = 40.0 if kill_by_s is None else min(40.0, max(0.0, sc.start_utc + kill_by_s - stack.clock()))
+        three = _wait(lambda: [t for t in fused() if len(t.stations) >= 3], wait, 0.5)
         track = (three or fused() or got)[0]
         killed = next(s for s in sorted(track.stations, reverse=True) if s != "O")
         out["killed"], out["three"] = killed, bool(three)

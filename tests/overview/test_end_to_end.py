@@ -24,9 +24,10 @@ from stack_run import (
 from ols_app.sim.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
-# Opt-in (OLS_E2E=1, about 75 s): 5 of its last 7 local runs passed, 14 of 22 this round
-# (README, "Benchmarks", says why runs failed); a CI failure would keep everything from
-# landing, so it is not in the default suite yet.
+# Opt-in (OLS_E2E=1, about 75 s): 8 of its last 10 local runs passed (the two failures
+# killed a worker as T1 lost the drone's reach, which the kill by 75 s now avoids; 3 of 3
+# since); a CI failure would keep everything from landing, so it is not in the default
+# suite yet.
 pytestmark = pytest.mark.skipif(os.environ.get("OLS_E2E") != "1",
                                 reason="end-to-end run on the simulated deployment: set OLS_E2E=1")
 SCENARIO = ROOT / "resources" / "scenarios" / "default.toml"
@@ -37,15 +38,18 @@ STATIONS = ["O", "T1", "T2"]
 HANDOFF_WAIT_S = 90.0  # for a track two stations see, after the selection
 # then this long of fused track is measured; the kill follows, while T1 still sees the
 # drone (about 90 s into the scenario it flies beyond T1's reach, and a kill after that
-# left O alone on a bearing-only track)
+# left O alone on a bearing-only track, or O and T1 on a fix T1's last bearings spoil):
+# by 75 s, whether a third station has joined by then or not
 TRACK_S = 15.0
+KILL_BY_S = 75.0
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     return select_track_kill_restart(load_scenario(SCENARIO), tmp_path_factory.mktemp("e2e_logs"),
                                      tmp_path_factory.mktemp("e2e_rec"), STATIONS, scale=1.0, fps=8.0,
-                                     start_offset_s=20.0, handoff_wait_s=HANDOFF_WAIT_S, track_s=TRACK_S)
+                                     start_offset_s=20.0, handoff_wait_s=HANDOFF_WAIT_S, track_s=TRACK_S,
+                                     kill_by_s=KILL_BY_S)
 
 
 def test_the_drone_is_selected_and_handed_off(run):
