@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import math
 import threading
 
 import numpy as np
@@ -22,6 +23,12 @@ RECENT_S = 1.5  # an observation this recent means the station sees the target
 # updates since keep it on the remaining station's ray, and its range drifts slowly):
 # better than the ray alone, which a cued station has to search along.
 FIX_RECENT_S = 10.0
+# A station's new local track this soon after it lost a target, and this close to where
+# it last saw it, is that target re-found (a tracker that lost a drone in front of a
+# cloud, and the scan that finds it again): the stations cued to it keep searching with
+# the new geometry instead of a stale ray, and none is held for a new target id.
+REFIND_S = 15.0
+REFIND_RAD = math.radians(5.0)
 
 
 class Tasker:
@@ -87,6 +94,11 @@ class Tasker:
         key = (station, int(obs.track_id))
         target = obs.target or self._map.get(key)
         if target is None:
+            target = self._refound(station, obs)
+            if target is not None:
+                self.ov.log("info", station, f"local track {obs.track_id} taken for {target}, re-found where "
+                                             f"it was lost")
+        if target is None:
             target = self.new_target_id()
             self.ov.log("info", station, f"new target {target} (local track {obs.track_id})")
             self.ov.event("discovered", station=station, target=target, az=obs.az, el=obs.el)
@@ -94,6 +106,21 @@ class Tasker:
         self._map[key] = target
         self._latest.setdefault(target, {})[station] = obs
         return target
+
+    def _refound(self, station: str, obs) -> str | None:
+        """The target this station lost within REFIND_S whose last bearing is within
+        REFIND_RAD of this new local track's, nearest first; None when there is none."""
+        here = np.asarray(geodesy.aer_to_enu(obs.az, obs.el, 1.0), float)
+        best = None
+        for target, per_station in self._latest.items():
+            last = per_station.get(station)
+            if last is None or int(last.track_id) == int(obs.track_id) or not 0.0 < obs.t - last.t <= REFIND_S:
+                continue
+            then = np.asarray(geodesy.aer_to_enu(last.az, last.el, 1.0), float)
+            angle = math.acos(max(-1.0, min(1.0, float(here @ then))))
+            if angle <= REFIND_RAD and (best is None or angle < best[0]):
+                best = (angle, target)
+        return None if best is None else best[1]
 
     def _ask_appearance(self, station: str, target: str) -> None:
         client = self.ov._clients.get(station)

@@ -38,6 +38,7 @@ class StandIn:
         self.offset = 0.0  # rad added to the azimuth it reports (a wrong lock)
         self.target: str | None = None  # the global id a cued station's observations carry
         self.mode = "scan"  # the mode its status reports
+        self.track_id = 1  # its local track's id
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -59,7 +60,7 @@ class StandIn:
                 self.server.publish(Observation(
                     station=self.id, t=now, seq=0, frame_id=k, exposure_s=0.0, az=(az + self.offset) % (2 * math.pi),
                     el=el, sigma_rad=3e-4, u=640.0, v=480.0, box=(636.0, 476.0, 8.0, 8.0), pan=0.0, tilt=0.0,
-                    track_id=1, score=0.9, state="tracking", target=self.target, size_px=8.0))
+                    track_id=self.track_id, score=0.9, state="tracking", target=self.target, size_px=8.0))
             k += 1
             time.sleep(0.1)
 
@@ -205,3 +206,26 @@ def test_a_lone_lock_nobody_confirms_yields_its_station_to_a_track_two_others_fi
     assert not cued_to_track()  # not at once: its lock had its time to be confirmed first
     assert _until(cued_to_track, 6.0), "the lone lock never gave its station up"
     assert not st["T3"].sent("cue")  # a station busy with nothing of its own alone is left alone
+
+
+def test_a_target_its_finder_lost_and_finds_again_nearby_keeps_its_id(stand_ins):
+    """T1 finds the target, loses it (its tracker, in front of a cloud) and its scan finds
+    it again a few seconds later, 20 m on, as a new local track: that is the same target,
+    so the stations cued to it search on with the new bearing. Something T1 finds far
+    from there is a new target."""
+    ov, st = stand_ins
+    st["T1"].observe = TARGET
+    assert _until(lambda: any(e["kind"] == "discovered" for e in ov.snapshot().events), 5.0)
+    target = next(e["target"] for e in ov.snapshot().events if e["kind"] == "discovered")
+    assert _until(lambda: any(s.sent("cue") for sid, s in st.items() if sid != "T1"), 5.0), "nobody was cued"
+    st["T1"].observe = None  # lost
+    time.sleep(2.5)
+    st["T1"].track_id, st["T1"].observe = 2, TARGET + np.array([20.0, -5.0, 2.0])  # found again
+    assert _until(lambda: ov.tasker.latest(target).get("T1") is not None
+                  and ov.tasker.latest(target)["T1"].track_id == 2, 5.0), "not taken for the lost target"
+    assert [e["target"] for e in ov.snapshot().events if e["kind"] == "discovered"] == [target]
+    st["T1"].observe = None
+    time.sleep(2.0)
+    st["T1"].track_id, st["T1"].observe = 3, np.array([-600.0, 900.0, 300.0])  # elsewhere: something new
+    assert _until(lambda: len([e for e in ov.snapshot().events if e["kind"] == "discovered"]) == 2, 5.0), \
+        "something far from the lost target was taken for it"
