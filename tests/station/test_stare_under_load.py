@@ -8,16 +8,13 @@ up and confirm a drone that was in view. Here the worker's own detector is slowe
 0.3 s a frame on the simulated world, and every scan stare must still hold the
 detector's warm-up plus ``stare_detect_frames`` frames after the unit settled.
 """
-import threading
 import time
 from pathlib import Path
 
-from ols_app.link.transport import StationClient, StationServer, free_port_block
-from ols_app.sim.clock import SimClock
+from worker_on_world import worker_on_world
+
 from ols_app.sim.scenario import load_scenario
-from ols_app.sim.world import SimWorld
-from ols_app.station.devices import StationDevices
-from ols_app.station.worker import StationWorker, WorkerOptions
+from ols_app.station.worker import WorkerOptions
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "resources" / "scenarios" / "default.toml"
@@ -25,48 +22,33 @@ SCENARIO = ROOT / "resources" / "scenarios" / "default.toml"
 
 def test_every_scan_stare_of_a_loaded_station_looks_at_its_frames():
     sc = load_scenario(SCENARIO)
-    # early on no drone is in T3's first stares: nothing to lock onto, the scan goes on
-    world = SimWorld(sc, clock=SimClock(sc.start_utc), scale=0.5, frame_rate=8)
-    sim = world.station("T3")
-    devices = StationDevices.open(sim.device_uris(), clock=world.clock, camera=sim.camera)
-    address = f"tcp://127.0.0.1:{free_port_block()}"
-    server = StationServer("T3", address)
     options = WorkerOptions(auto_track_score=1e9)  # scan only: no lock ends a stare early
-    worker = StationWorker(sc.deployment, "T3", devices, server, clock=world.clock, options=options)
-    client = StationClient("T3", address)
-
     stares: list[int] = []  # per stare: the frames the detector looked at
-    update, go = worker.detector.update, worker._go
 
-    def slow_update(image, **kw):
-        time.sleep(0.3)
-        if stares:  # (the first frame comes before the first stare's slew)
-            stares[-1] += 1
-        return update(image, **kw)
+    def load(worker):
+        update, go = worker.detector.update, worker._go
 
-    def new_stare(pan, tilt):
-        stares.append(0)
-        go(pan, tilt)
+        def slow_update(image, **kw):
+            time.sleep(0.3)
+            if stares:  # (the first frame comes before the first stare's slew)
+                stares[-1] += 1
+            return update(image, **kw)
 
-    worker.detector.update = slow_update
-    worker._go = new_stare
-    stop = threading.Event()
-    thread = threading.Thread(target=worker.run, args=(stop,), daemon=True)
-    thread.start()
-    try:
+        def new_stare(pan, tilt):
+            stares.append(0)
+            go(pan, tilt)
+        worker.detector.update = slow_update
+        worker._go = new_stare
+
+    # early on no drone is in T3's first stares: nothing to lock onto, the scan goes on
+    with worker_on_world(sc, "T3", options=options, prepare=load) as (world, sim, worker, client, _):
         end = time.monotonic() + 40.0
         while time.monotonic() < end and len(stares) < 4:  # three stares done
             client.recv(0.2)
         assert worker.mode == "scan"
-    finally:
-        stop.set()
-        thread.join(10)
-        client.close()
-        server.close()
-        devices.close()
-        world.close()
+        dropped = worker.devices.camera.dropped
     done = stares[:-1]
     assert len(done) >= 3, f"only {len(done)} stares in 40 s"
     need = worker.detector.config.min_age_frames + options.stare_detect_frames
     assert min(done) >= need, f"frames looked at per stare {done}: each needs {need}"
-    assert worker.devices.camera.dropped > 0  # the load was real: the camera dropped frames
+    assert dropped > 0  # the load was real: the camera dropped frames

@@ -2,19 +2,14 @@
 (PTU over TCP, GPS, inclinometer over a pty), its link the real ZeroMQ server; a
 StationClient commands it as the overview does."""
 import math
-import threading
 import time
 from pathlib import Path
 
 import pytest
+from worker_on_world import worker_on_world
 
 from ols_app.engine import geodesy
-from ols_app.link.transport import StationClient, StationServer, free_port_block
-from ols_app.sim.clock import SimClock
 from ols_app.sim.scenario import load_scenario
-from ols_app.sim.world import SimWorld
-from ols_app.station.devices import StationDevices
-from ols_app.station.worker import StationWorker
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "resources" / "scenarios" / "default.toml"
@@ -23,25 +18,8 @@ SCENARIO = ROOT / "resources" / "scenarios" / "default.toml"
 @pytest.fixture(scope="module")
 def station():
     sc = load_scenario(SCENARIO)
-    world = SimWorld(sc, clock=SimClock(sc.start_utc + 20.0), scale=0.5, frame_rate=8)
-    sim = world.station("O")
-    devices = StationDevices.open(sim.device_uris(), clock=world.clock, camera=sim.camera)
-    address = f"tcp://127.0.0.1:{free_port_block()}"
-    server = StationServer("O", address)
-    worker = StationWorker(sc.deployment, "O", devices, server, clock=world.clock)
-    client = StationClient("O", address)
-    stop = threading.Event()
-    thread = threading.Thread(target=worker.run, args=(stop,), daemon=True)
-    thread.start()
-    try:
+    with worker_on_world(sc, "O", t0=20.0) as (world, sim, worker, client, thread):
         yield sc, world, sim, worker, client, thread
-    finally:
-        stop.set()
-        thread.join(10)
-        client.close()
-        server.close()
-        devices.close()
-        world.close()
 
 
 def _status(client, timeout=5.0):
