@@ -581,8 +581,7 @@ class StationWorker:
         if not self._arrived(t):
             return
         point, _ = cue["points"][cue["i"]]
-        pred = kin.world_to_pixel(self.geom, self.camera, *self._angles, point)
-        det = self._pick_cued(pred)
+        det = self._pick_cued()
         if det is not None:
             self._start_track(self._last_image, self._box_for(det), t, target=cue["target"], det=det)
             self._cue = None
@@ -602,7 +601,7 @@ class StationWorker:
             _, a = cue["points"][cue["i"]]
             self._go(a.pan, a.tilt)
 
-    def _pick_cued(self, predicted_uv: np.ndarray) -> Detection | None:
+    def _pick_cued(self) -> Detection | None:
         """The detection that best fits the cue: near the predicted pixel (or the projected
         ray) and, when an appearance came with the cue, looking like it."""
         if not self._detections:
