@@ -61,6 +61,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
+from ols_app.engine.vision import kernels
 from ols_app.engine.vision.egomotion import check_homography, is_identity, scaled_homography
 from ols_app.engine.vision.errors import VisionError
 from ols_app.engine.vision.image import default_noise_floor
@@ -77,23 +78,6 @@ FILTER_VARIANCE_GAIN = float(np.sum(np.outer(BINOMIAL, BINOMIAL) ** 2))
 def matched_filter(r: F32, dst: F32 | None = None) -> F32:
     """The detector's 3x3 binomial filter of a float32 image."""
     return cv2.sepFilter2D(r, cv2.CV_32F, BINOMIAL, BINOMIAL, dst=dst, borderType=cv2.BORDER_REPLICATE)
-
-
-def _area_mean(a: F32, rows: int, cols: int) -> F32:
-    """``cv2.resize(a, (cols, rows), interpolation=cv2.INTER_AREA)`` of a float32 image,
-    in two passes (the area weights are separable): rows first (a plain mean of whole
-    rows when they divide evenly), then columns on the few rows left. About three times
-    faster than one pass when the column factor is not a whole number."""
-    h, w = a.shape
-    if h % rows == 0:
-        f = h // rows
-        tall = a.reshape(rows, f, w).sum(axis=1, dtype=np.float32)
-        tall *= np.float32(1.0 / f)
-    else:
-        tall = cv2.resize(a, (w, rows), interpolation=cv2.INTER_AREA)
-    if cols == w:
-        return tall
-    return cv2.resize(tall, (cols, rows), interpolation=cv2.INTER_AREA)
 
 
 def _large_median(a: NDArray[Any]) -> Any:
@@ -139,6 +123,8 @@ _MEDIAN_OF_MEANS = 0.92
 _FLATTEN_PX = 6  # side of the blocks the residual's smooth part is taken over, px
 _TEXTURE_PX = 8  # side of the blocks the mean's texture is judged over, px
 _CLUTTER_VAR = 2.5  # a deviation (variance) this many times the quiet sky's: clutter
+_MAX_POINTS = 1 << 16  # candidate pixels listed per frame (beyond: found again from the mask)
+_NO_MASK = np.zeros((0, 0), np.uint8)  # the kernels' "no mask"
 #: A still view's mean is moved with the clouds once their drift since the last move
 #: reaches this many pixels somewhere in the frame.
 DRIFT_STEP_PX = 0.3
@@ -284,8 +270,23 @@ class SkyBackground:
         frame's view; cells not seen in every warm-up frame start younger."""
         h, w = image.shape
         ch, cw = self.cells
-        self._col_cell = (np.arange(w) * cw) // w
-        self._row_cell = (np.arange(h) * ch) // h
+        self._col_cell = kernels.block_map(w, cw)
+        self._row_cell = kernels.block_map(h, ch)
+        self._cell_r0 = kernels.first_pixels(self._row_cell, ch)
+        self._cell_c0 = kernels.first_pixels(self._col_cell, cw)
+        self._cell_count = kernels.block_counts(self._row_cell, self._col_cell, ch, cw)
+        self._cell_sum = np.zeros((ch, cw), np.float32)
+        # the flattening's blocks and their bilinear taps back to the pixels
+        bh, bw = max(1, h // _FLATTEN_PX), max(1, w // _FLATTEN_PX)
+        self._block_row, block_col = kernels.block_map(h, bh), kernels.block_map(w, bw)
+        self._block_c0 = kernels.first_pixels(block_col, bw)
+        self._block_count = kernels.block_counts(self._block_row, block_col, bh, bw)
+        self._block_sum = np.zeros((bh, bw), np.float32)
+        self._taps = (*kernels.linear_taps(h, bh), *kernels.linear_taps(w, bw))
+        self._cand = np.zeros((h, w), np.uint8)
+        self._points = np.empty((_MAX_POINTS, 2), np.int32)
+        self._n_points = 0
+        self._k_sigma: float | None = None
         self._r = np.empty((h, w), np.float32)
         self._rf = np.empty((h, w), np.float32)
         self._z2 = np.empty((h, w), np.float32)
@@ -471,26 +472,26 @@ class SkyBackground:
         self._sky_cells = cv2.resize(m.astype(np.float32), (cw, ch), interpolation=cv2.INTER_AREA)
         self._mask_seen = m.copy()
 
-    def significance(self, image: NDArray[Any]) -> tuple[F32, F32, F32]:
+    def significance(self, image: NDArray[Any], k_sigma: float | None = None) -> tuple[F32, F32, F32]:
         """(residual, filtered residual, squared significance) of the frame (H, W float32
         each; buffers reused by the next frame). The significance is against the larger
-        of the cell's own and its neighbours' variance (``spread_cells``)."""
+        of the cell's own and its neighbours' variance (``spread_cells``). With
+        ``k_sigma`` the pixels above it are found in the same pass (:meth:`candidates`)."""
         assert self.mean is not None and self.var is not None and self.age is not None
         r, rf, z2 = self._r, self._rf, self._z2
-        np.subtract(image, self.mean, out=r)
-        self.sharpen = 0.0
+        mask = _NO_MASK if self._mask_u8 is None else self._mask_u8
+        kappa = 0.0
         if self.moving or self.drifting:
             # every warp of the mean blurs it a little (bilinear resampling): predict the
             # frame from the mean less kappa times its Laplacian, kappa fitted to the frame
             # (least squares on a sparse grid: the blur's half-variance, px^2)
-            lap = cv2.Laplacian(self.mean, cv2.CV_32F, dst=self._tmp, ksize=1)
-            ls, rs = lap[::4, ::4].ravel(), r[::4, ::4].ravel()
-            den = float(ls @ ls)
-            if den > 0.0:
-                self.sharpen = min(max(-float(rs @ ls) / den, 0.0), 2.0)
-                cv2.scaleAdd(lap, self.sharpen, r, dst=r)
-        self._flatten(r)
-        matched_filter(r, dst=rf)
+            rl, ll = kernels.sharpen_sums(image, self.mean, 4)
+            if ll > 0.0:
+                kappa = min(max(-rl / ll, 0.0), 2.0)
+        self.sharpen = kappa
+        # residual and its blocks' sums (the smooth part, _flatten), then the rest in one pass
+        kernels.residual(image, self.mean, kappa, mask, self._block_row, self._block_c0, r, self._block_sum)
+        small = self._smooth_part()
         np.maximum(self.var, self._floor, out=self.var)
         if self.spread_cells == 0:
             spread = self.var
@@ -501,41 +502,49 @@ class SkyBackground:
             spread = np.maximum(cv2.dilate(sky, self._spread_kernel, borderType=cv2.BORDER_REPLICATE), self.var)
         self._spread = spread
         self._texture = None
-        rows, cols = self.shape  # type: ignore[misc]
-        cv2.multiply(rf, rf, dst=z2)
-        inv = np.float32(1.0) / spread
-        if rows % self.cell_px == 0 and cols % self.cell_px == 0:
-            # a cell's rows share one row of 1 / spread: multiply the frame, seen as (cell
-            # rows, cell_px, cols), by that row (contiguous inner loop, no full-size array)
-            cp = self.cell_px
-            z3 = z2.reshape(rows // cp, cp, cols)
-            np.multiply(z3, np.repeat(inv, cp, axis=1)[:, None, :], out=z3)
-        else:
-            cv2.resize(inv, (cols, rows), dst=self._tmp, interpolation=cv2.INTER_NEAREST)
-            cv2.multiply(z2, self._tmp, dst=z2)
+        self._k_sigma = None if k_sigma is None else float(k_sigma)
+        threshold2 = math.inf if k_sigma is None else float(k_sigma) ** 2
+        self._n_points = kernels.significance(
+            r, small, *self._taps, mask, np.float32(1.0) / spread, self._row_cell, self._col_cell, self._cell_c0,
+            threshold2, float(self.clip_sigma**2), rf, z2, self._cand, self._points, self._cell_sum)
         return r, rf, z2
+
+    def _smooth_part(self) -> F32:
+        """The residual's smooth part per block from the blocks' sums: the median of the
+        5 x 5 blocks round each (a target, a few blocks at most, barely moves it)."""
+        small = self._block_sum / self._block_count
+        if min(small.shape) >= 5:
+            small = cv2.medianBlur(small, 5)
+        return small
 
     def _flatten(self, r: F32) -> None:
         """Remove the residual's smooth part, in place: the median of the 5 x 5 blocks'
         mean residual round each block (6 x 6 px), interpolated to the pixels. The mean
         lags behind a drifting cloud (and the light changes) over areas far larger than
-        a target; a target, a few blocks at most, barely moves the median."""
-        rows, cols = r.shape
-        bh, bw = max(1, rows // _FLATTEN_PX), max(1, cols // _FLATTEN_PX)
-        if self._mask_u8 is None:
-            src = r
-        else:  # off the sky (the ground's texture, compression noise) counts as none
-            src = cv2.multiply(r, self._mask_u8, dst=self._tmp, dtype=cv2.CV_32F)
-        small = _area_mean(src, bh, bw)
-        if min(bh, bw) >= 5:
-            small = cv2.medianBlur(small, 5)
-        cv2.subtract(r, cv2.resize(small, (cols, rows), dst=self._tmp, interpolation=cv2.INTER_LINEAR), dst=r)
+        a target; a target, a few blocks at most, barely moves the median. Off the sky
+        mask (the ground's texture, compression noise) counts as none."""
+        mask = _NO_MASK if self._mask_u8 is None else self._mask_u8
+        kernels.block_sums(r, mask, self._block_row, self._block_c0, self._block_sum)
+        kernels.subtract_upsampled(r, self._smooth_part(), *self._taps)
 
     def candidates(self, k_sigma: float) -> NDArray[np.uint8]:
-        """uint8 mask (255) of the pixels whose significance exceeds k_sigma (after
-        :meth:`significance`). Pixels younger than ``min_age_frames`` are left in (they
-        lie in thin strips along the edges while the unit turns): check :meth:`searchable`."""
-        return cv2.compare(self._z2, float(k_sigma) ** 2, cv2.CMP_GT)
+        """uint8 mask (255) of the pixels on the sky whose significance exceeds k_sigma
+        (after :meth:`significance`). Pixels younger than ``min_age_frames`` are left in
+        (they lie in thin strips along the edges while the unit turns): check
+        :meth:`searchable`."""
+        if self._k_sigma is not None and float(k_sigma) == self._k_sigma:
+            return self._cand
+        cand = cv2.compare(self._z2, float(k_sigma) ** 2, cv2.CMP_GT)
+        if self._mask_u8 is not None:
+            cv2.multiply(cand, self._mask_u8, dst=cand)
+        return cand
+
+    def candidate_points(self, k_sigma: float) -> NDArray[np.int32] | None:
+        """(N, 2) int32 (u, v) of the pixels :meth:`candidates` marks, when the
+        significance pass listed them all (None: take them from the mask)."""
+        if self._k_sigma is None or float(k_sigma) != self._k_sigma or self._n_points > len(self._points):
+            return None
+        return self._points[:self._n_points]
 
     def searchable(self, u: float, v: float) -> bool:
         """True when the model has seen pixel (u, v) for ``min_age_frames`` frames."""
@@ -593,16 +602,15 @@ class SkyBackground:
         # its cells as they are. The significance is against the spread variance, so in a
         # cell quieter than its neighbours the clip sits higher; it is rescaled to the
         # cell's own variance.
-        ch, cw = self.cells
-        tmp = self._tmp
-        cv2.min(self._z2, float(self.clip_sigma**2), dst=tmp)
-        for c0, r0, c1, r1 in list(hold) + list(exclude):
-            tmp[r0:r1, c0:c1] = np.float32(self._clip_mean)
-        if self._mask_u8 is None:
-            m = cv2.resize(tmp, (cw, ch), interpolation=cv2.INTER_AREA)
-        else:  # off the sky: counted as plain noise
-            cv2.multiply(tmp, self._mask_u8, dst=tmp, dtype=cv2.CV_32F)
-            m = cv2.resize(tmp, (cw, ch), interpolation=cv2.INTER_AREA)
+        # (the cells' sums of the winsorised significance come from significance())
+        boxes = list(hold) + list(exclude)
+        mask = _NO_MASK if self._mask_u8 is None else self._mask_u8
+        if boxes:
+            kernels.redo_cells(self._z2, mask, np.array(boxes, np.int64).reshape(-1, 4), self._clip_mean,
+                               float(self.clip_sigma**2), self._cell_r0, self._cell_c0, self._row_cell,
+                               self._col_cell, self._cell_sum)
+        m = self._cell_sum / self._cell_count
+        if self._mask_u8 is not None:  # off the sky: counted as plain noise
             assert self._sky_cells is not None
             m += np.float32(self._clip_mean) * (np.float32(1.0) - self._sky_cells)
         # var <- var (1 - a) + a m spread / E  (m spread: the cell's mean squared residual)

@@ -34,6 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ols_app.engine.camera_model import CameraModel
 from ols_app.engine.vision.egomotion import _BODY_TO_CV, _pose_rotation, check_homography, scaled_homography
+from ols_app.engine.vision import kernels
 from ols_app.engine.vision.errors import VisionError
 
 FloatArray = NDArray[np.float64]
@@ -96,18 +97,32 @@ class CloudDrift:
         self._count = 0  # frames seen
         self.shape: tuple[int, int] | None = None
         self._grid: tuple[NDArray[np.float32], NDArray[np.float32]] | None = None
+        self._block_maps: tuple[Any, ...] | None = None
 
     @property
     def m_sigma(self) -> float:
         """One fit's scatter about the smoothed drift (1-sigma of m's x, y, full-size px)."""
         return math.sqrt(self._scatter) if self._fits else math.inf
 
+    def _blocks(self, shape: tuple[int, int]) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float32]]:
+        """The small copy's blocks: pixel row -> small row, the small columns' first pixel
+        columns, pixels per block."""
+        if self._block_maps is None or self._block_maps[0] != shape:
+            rows, cols = shape
+            sr, sc = max(rows // self.scale, 8), max(cols // self.scale, 8)
+            row_of, col_of = kernels.block_map(rows, sr), kernels.block_map(cols, sc)
+            self._block_maps = (shape, row_of, kernels.first_pixels(col_of, sc),
+                                kernels.block_counts(row_of, col_of, sr, sc))
+        return self._block_maps[1:]
+
+    def _area_mean(self, image: NDArray[Any]) -> NDArray[np.float32]:
+        row_of, col_first, counts = self._blocks(image.shape)
+        small = np.empty(counts.shape, np.float32)
+        kernels.block_means(image, row_of, col_first, counts, small)
+        return small
+
     def _small(self, image: NDArray[Any]) -> NDArray[np.float32]:
-        rows, cols = image.shape
-        s = self.scale
-        small = cv2.resize(image.astype(np.float32, copy=False), (max(cols // s, 8), max(rows // s, 8)),
-                           interpolation=cv2.INTER_AREA)
-        return cv2.GaussianBlur(small, (0, 0), 1.0)
+        return cv2.GaussianBlur(self._area_mean(image), (0, 0), 1.0)
 
     def update(self, image: NDArray[Any], homography: Any = None, horizon: Any = None,
                mask: NDArray[np.bool_] | None = None) -> FloatArray | None:
@@ -127,8 +142,8 @@ class CloudDrift:
         # every kept frame's view carried into this one
         self._frames = deque(((f, hs @ t) for f, t in self._frames), maxlen=self.lag + 1)
         msk = None
-        if mask is not None:
-            msk = cv2.resize(mask.view(np.uint8), (sc, sr), interpolation=cv2.INTER_AREA)
+        if mask is not None:  # the fraction of each small pixel on the sky
+            msk = self._area_mean(mask.view(np.uint8))
         self._frames.append((small, np.eye(3)))
         if self._m is not None and h is not None:
             # m is a point on the horizon: it turns with the view
@@ -173,8 +188,9 @@ class CloudDrift:
         return np.eye(3) + gain * np.outer(m, line)
 
     def _fit(self, old: NDArray[np.float32], t_old: FloatArray, cur: NDArray[np.float32], line: FloatArray,
-             mask: NDArray[np.uint8] | None) -> FloatArray | None:
-        """m (small pixels, over the lag), or None without texture."""
+             mask: NDArray[np.float32] | None) -> FloatArray | None:
+        """m (small pixels, over the lag), or None without texture. ``mask``: each small
+        pixel's fraction on the sky."""
         rows, cols = cur.shape
         if self._grid is None or self._grid[0].shape != cur.shape:
             self._grid = tuple(np.mgrid[0:rows, 0:cols].astype(np.float32))
@@ -196,8 +212,8 @@ class CloudDrift:
         margin = 4
         weight[:margin] = weight[-margin:] = 0.0
         weight[:, :margin] = weight[:, -margin:] = 0.0
-        if mask is not None:
-            weight *= (mask > 254).astype(np.float32)
+        if mask is not None:  # small pixels wholly on the sky
+            weight *= (mask >= np.float32(1.0)).astype(np.float32)
         j1 = (gx * f1x + gy * f1y) * weight
         j2 = (gx * f2x + gy * f2y) * weight
         a = np.array([[_dot(j1, j1), _dot(j1, j2)],

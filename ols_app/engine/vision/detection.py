@@ -195,7 +195,8 @@ class _Component:
 
 
 def _components(mask: NDArray[np.uint8], z2: F32, rf: F32, max_count: int,
-                reject: Callable[[int, int, int, int, int], bool] | None = None) -> list[_Component]:
+                reject: Callable[[int, int, int, int, int], bool] | None = None,
+                points: NDArray[np.int32] | None = None) -> list[_Component]:
     """Connected blobs (8-connected) of a sparse uint8 mask, strongest first, at most
     max_count.
 
@@ -203,11 +204,16 @@ def _components(mask: NDArray[np.uint8], z2: F32, rf: F32, max_count: int,
     16 x 16 cells first and only the groups' bounding boxes are labelled, isolated groups
     before crowded ones. ``reject(c0, r0, cols, rows, area)`` True: a blob the caller
     will drop on its box and area alone; it is left out (not measured) unless it counts
-    in which max_count are kept."""
-    pts = cv2.findNonZero(mask)
-    if pts is None:
+    in which max_count are kept. ``points``: the mask's pixels (N, 2) (u, v), when known."""
+    if points is None:
+        found = cv2.findNonZero(mask)
+        if found is None:
+            return []
+        pts = found.reshape(-1, 2)
+    elif len(points) == 0:
         return []
-    pts = pts.reshape(-1, 2)
+    else:
+        pts = points
     if len(pts) > _MAX_CANDIDATE_PIXELS:
         # the frame does not fit the model (a jump in exposure, a scene cut): keep the
         # strongest pixels only
@@ -649,8 +655,8 @@ class SkyDetector:
             self._warp_tracks(h)
         if bg.ready:
             bg.set_mask(mask)
-            r, rf, z2 = bg.significance(gray)
-            dets = self._temporal(gray, r, rf, z2, mask)
+            r, rf, z2 = bg.significance(gray, cfg.k_sigma)
+            dets = self._temporal(gray, r, rf, z2)
         elif bg.frames % _WARMUP_STRIDE == 0 or bg.frames == cfg.min_age_frames - 1:
             # warm-up: the spatial detector seeds candidates (on every few frames: it is
             # slow over clouds); nothing is confirmed before the background model exists
@@ -737,21 +743,18 @@ class SkyDetector:
                 bg.inpaint(*px, sign)
 
     # -- candidates
-    def _temporal(self, image: NDArray[Any], r: F32, rf: F32, z2: F32,
-                  mask: NDArray[np.bool_] | None) -> list[Detection]:
+    def _temporal(self, image: NDArray[Any], r: F32, rf: F32, z2: F32) -> list[Detection]:
         cfg = self.config
         bg = self.background
         assert bg.mean is not None
-        cand = bg.candidates(cfg.k_sigma)
-        if mask is not None:
-            cv2.multiply(cand, mask.view(np.uint8), dst=cand)
+        cand = bg.candidates(cfg.k_sigma)  # on the sky mask bg.set_mask was given
         out = []
         shape = image.shape
 
         def reject(c0: int, r0: int, cols: int, rows: int, area: int) -> bool:
             return _box_rejected(c0, r0, cols, rows, area, cfg.min_area_px, cfg.max_size_px, shape, cfg.border_px)
 
-        for comp in _components(cand, z2, rf, cfg.max_candidates * 2, reject):
+        for comp in _components(cand, z2, rf, cfg.max_candidates * 2, reject, bg.candidate_points(cfg.k_sigma)):
             if not _shape_ok(comp, cfg.min_area_px, cfg.max_size_px, cfg.max_elongation, image.shape,
                              cfg.border_px):
                 continue

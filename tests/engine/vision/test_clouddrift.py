@@ -30,14 +30,19 @@ def _true_motion(scene: SkyScene, k: int, pixels: np.ndarray) -> np.ndarray:
     return pixels - before_here, before_here
 
 
-@pytest.mark.parametrize("pan", [0.0, 1.5])
-def test_the_fitted_drift_moves_the_layer_where_it_goes(pan):
+@pytest.mark.parametrize("pan, masked", [(0.0, False), (1.5, False), (1.5, True)])
+def test_the_fitted_drift_moves_the_layer_where_it_goes(pan, masked):
+    """Also with a sky mask, as a station gives one (its lowest rows off the sky here)."""
     scene = SkyScene([], n_frames=40, width=W, height=H, cloud_cover=0.5, cloud_drift=(8.0, 3.0),
                      pan_rate_px=pan, seed=5)
+    mask = None
+    if masked:
+        mask = np.ones((H, W), bool)
+        mask[H - 40:] = False
     drift = CloudDrift()
     errors, speeds = [], []
     for k in range(40):
-        d = drift.update(scene.render(k), scene.homographies[k], horizon_line(scene.camera, scene.poses[k]))
+        d = drift.update(scene.render(k), scene.homographies[k], horizon_line(scene.camera, scene.poses[k]), mask)
         if k < 12:
             continue
         assert d is not None

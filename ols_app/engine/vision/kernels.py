@@ -1,0 +1,334 @@
+"""Fused per-pixel passes of the sky background, compiled with numba.
+
+The background's work per frame is a chain of whole-frame steps: the residual against
+the mean, its blur correction, its flattening, the matched filter, the significance,
+the threshold and the per-cell sums the deviation learns from. Done one OpenCV call at
+a time, each step reads and writes a frame-sized float array, and the chain is bound
+by memory traffic (about 0.4 ms a step for 1280 x 960 on one core). These kernels do
+it in two passes over the frame, row by row, with the same arithmetic
+(``tests/engine/vision/test_kernels.py`` compares them with the OpenCV steps).
+
+Conventions: ``row_of`` / ``col_of`` map pixel rows / columns to block (or cell) rows /
+columns (non-decreasing); ``mask`` is a uint8 0/1 image, or a 0 x 0 array for none.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+F32 = NDArray[np.float32]
+
+
+def block_map(n_px: int, n_blocks: int) -> NDArray[np.int64]:
+    """Block index of each of n_px pixels along one axis, n_blocks blocks of (nearly)
+    equal size tiling it: pixel i is in block i * n_blocks // n_px."""
+    return (np.arange(n_px, dtype=np.int64) * n_blocks) // n_px
+
+
+def block_counts(row_of: NDArray[np.int64], col_of: NDArray[np.int64], rows: int, cols: int) -> F32:
+    """Pixels per block of the (rows, cols) block grid."""
+    return np.outer(np.bincount(row_of, minlength=rows), np.bincount(col_of, minlength=cols)).astype(np.float32)
+
+
+def linear_taps(n_dst: int, n_src: int) -> tuple[NDArray[np.int64], F32]:
+    """Bilinear resampling of an n_src grid to n_dst pixels along one axis, as OpenCV's
+    INTER_LINEAR resize does it (pixel centres aligned, edges clamped): the destination
+    pixels between source samples c and c + 1 are first[c]:first[c + 1], and each has
+    the weight of sample c + 1 (0 where clamped to an edge)."""
+    x = (np.arange(n_dst, dtype=np.float64) + 0.5) * (n_src / n_dst) - 0.5
+    i0 = np.floor(x).astype(np.int64)
+    w = (x - i0).astype(np.float32)
+    low = i0 < 0
+    i0[low], w[low] = 0, 0.0
+    high = i0 >= n_src - 1
+    i0[high], w[high] = n_src - 1, 0.0
+    return first_pixels(i0, n_src), w
+
+
+@njit(cache=True, nogil=True)
+def _laplacian_at(mean: F32, i: int, j: int) -> np.float32:
+    # the 4-neighbour Laplacian (OpenCV's ksize=1) with OpenCV's default border,
+    # reflect-101 (... 2 1 | 0 1 2 ... n-2 n-1 | n-2 ...); frames of 2 x 2 px or more
+    rows, cols = mean.shape
+    up = i - 1 if i > 0 else 1
+    down = i + 1 if i < rows - 1 else rows - 2
+    left = j - 1 if j > 0 else 1
+    right = j + 1 if j < cols - 1 else cols - 2
+    return (mean[up, j] + mean[down, j] + mean[i, left] + mean[i, right]) - np.float32(4.0) * mean[i, j]
+
+
+@njit(cache=True, nogil=True)
+def sharpen_sums(image: NDArray, mean: F32, step: int) -> tuple[float, float]:
+    """(sum r.l, sum l.l) over every step-th pixel of every step-th row, r the residual
+    image - mean and l the mean's Laplacian: kappa = -r.l / l.l is the blur that
+    predicts the frame best from the mean less kappa times its Laplacian."""
+    rows, cols = mean.shape
+    rl = 0.0
+    ll = 0.0
+    for i in range(0, rows, step):
+        for j in range(0, cols, step):
+            lap = _laplacian_at(mean, i, j)
+            r = np.float32(image[i, j]) - mean[i, j]
+            rl += r * lap
+            ll += lap * lap
+    return rl, ll
+
+
+@njit(cache=True, nogil=True)
+def _add_blocks(row: F32, first: NDArray[np.int64], out: F32) -> None:
+    # out[b] += the sum of row over block b's columns first[b]:first[b + 1]
+    for b in range(out.shape[0]):
+        acc = np.float32(0.0)
+        for j in range(first[b], first[b + 1]):
+            acc += row[j]
+        out[b] += acc
+
+
+@njit(cache=True, nogil=True)
+def residual(image: NDArray, mean: F32, kappa: float, mask: NDArray[np.uint8],
+             row_of: NDArray[np.int64], col_first: NDArray[np.int64], r: F32, block_sum: F32) -> None:
+    """r = image - mean + kappa * Laplacian(mean); block_sum (zeroed here) gets the sum
+    of r over each block (r * mask with a mask: off the sky counts as zero).
+    ``col_first``: the blocks' first columns and one past the last (:func:`first_pixels`)."""
+    rows, cols = mean.shape
+    has_mask = mask.shape[0] > 0
+    k = np.float32(kappa)
+    four = np.float32(4.0)
+    block_sum[:, :] = 0.0
+    acc = np.zeros(cols, np.float32)  # the block row's column sums so far
+    for i in range(rows):
+        m = mean[i]
+        im = image[i]
+        ri = r[i]
+        if kappa != 0.0 and cols > 1:
+            mu = mean[i - 1] if i > 0 else mean[1]
+            md = mean[i + 1] if i < rows - 1 else mean[rows - 2]
+            for j in range(1, cols - 1):
+                ri[j] = (np.float32(im[j]) - m[j]) + k * ((mu[j] + md[j] + m[j - 1] + m[j + 1]) - four * m[j])
+            ri[0] = (np.float32(im[0]) - m[0]) + k * _laplacian_at(mean, i, 0)
+            ri[cols - 1] = (np.float32(im[cols - 1]) - m[cols - 1]) + k * _laplacian_at(mean, i, cols - 1)
+        else:
+            for j in range(cols):
+                ri[j] = np.float32(im[j]) - m[j]
+        if has_mask:
+            mi = mask[i]
+            for j in range(cols):
+                acc[j] += ri[j] * mi[j]
+        else:
+            for j in range(cols):
+                acc[j] += ri[j]
+        if i == rows - 1 or row_of[i + 1] != row_of[i]:  # the block row is complete
+            _add_blocks(acc, col_first, block_sum[row_of[i]])
+            acc[:] = 0.0
+
+
+@njit(cache=True, nogil=True)
+def block_sums(src: F32, mask: NDArray[np.uint8], row_of: NDArray[np.int64], col_first: NDArray[np.int64],
+               block_sum: F32) -> None:
+    """block_sum (zeroed here) = the sum of src (src * mask with a mask) over each block."""
+    rows, cols = src.shape
+    has_mask = mask.shape[0] > 0
+    block_sum[:, :] = 0.0
+    acc = np.zeros(cols, np.float32)  # the block row's column sums so far
+    for i in range(rows):
+        si = src[i]
+        if has_mask:
+            mi = mask[i]
+            for j in range(cols):
+                acc[j] += si[j] * mi[j]
+        else:
+            for j in range(cols):
+                acc[j] += si[j]
+        if i == rows - 1 or row_of[i + 1] != row_of[i]:  # the block row is complete
+            _add_blocks(acc, col_first, block_sum[row_of[i]])
+            acc[:] = 0.0
+
+
+@njit(cache=True, nogil=True)
+def _wide(small: F32, x_first: NDArray[np.int64], wx: F32, cols: int) -> F32:
+    # the small grid's rows resampled bilinearly to the pixels' columns (linear_taps),
+    # sample pair by pair
+    sr, sc = small.shape
+    out = np.empty((sr, cols), np.float32)
+    for a in range(sr):
+        row, o = small[a], out[a]
+        for c in range(sc):
+            lo = row[c]
+            d = row[c + 1] - lo if c + 1 < sc else np.float32(0.0)
+            for j in range(x_first[c], x_first[c + 1]):
+                o[j] = lo + wx[j] * d
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _upsampled_row(wide: F32, y_first: NDArray[np.int64], wy: F32, i: int, out: F32) -> None:
+    # pixel row i of the small grid resampled bilinearly: between two rows of _wide
+    y0 = np.searchsorted(y_first, i, side="right") - 1
+    a, b = wide[y0], wide[min(y0 + 1, wide.shape[0] - 1)]
+    w = wy[i]
+    for j in range(out.shape[0]):
+        out[j] = a[j] + w * (b[j] - a[j])
+
+
+@njit(cache=True, nogil=True)
+def subtract_upsampled(r: F32, small: F32, y_first: NDArray[np.int64], wy: F32,
+                       x_first: NDArray[np.int64], wx: F32) -> None:
+    """r -= small resampled bilinearly to r's size (taps from :func:`linear_taps`)."""
+    rows, cols = r.shape
+    wide = _wide(small, x_first, wx, cols)
+    row = np.empty(cols, np.float32)
+    for i in range(rows):
+        _upsampled_row(wide, y_first, wy, i, row)
+        ri = r[i]
+        for j in range(cols):
+            ri[j] -= row[j]
+
+
+@njit(cache=True, nogil=True)
+def significance(r: F32, small: F32, y_first: NDArray[np.int64], wy: F32,
+                 x_first: NDArray[np.int64], wx: F32, mask: NDArray[np.uint8],
+                 inv_var: F32, cell_row: NDArray[np.int64], cell_col: NDArray[np.int64],
+                 cell_col_first: NDArray[np.int64], threshold2: float, clip2: float, rf: F32, z2: F32,
+                 cand: NDArray[np.uint8], points: NDArray[np.int32], cell_sum: F32) -> int:
+    """The flattened residual's significance, in one pass.
+
+    r -= small resampled to r's size (in place); rf = the 3x3 binomial of r (border
+    replicated); z2 = rf^2 * inv_var of the pixel's cell; cand = 255 where z2 exceeds
+    threshold2 (and the mask is set), else 0, and those pixels' (u, v) in points (as
+    many as fit); cell_sum (zeroed here) = the sum over each cell of min(z2, clip2)
+    (times the mask). Returns the number of candidate pixels (possibly more than
+    points holds)."""
+    rows, cols = r.shape
+    has_mask = mask.shape[0] > 0
+    capacity = points.shape[0]
+    t2 = np.float32(threshold2)
+    c2 = np.float32(clip2)
+    q, h = np.float32(0.25), np.float32(0.5)
+    cell_sum[:, :] = 0.0
+    wide = _wide(small, x_first, wx, cols)
+    row = np.empty(cols, np.float32)
+    vert = np.empty(cols + 2, np.float32)  # with the replicated border at both ends
+    inv_row = np.empty(cols, np.float32)
+    clipped = np.zeros(cols, np.float32)  # the cell row's column sums so far
+    flags = np.empty(cols, np.uint8)
+    inv_of = -1
+    n = 0
+    for i in range(rows + 1):
+        if i < rows:  # flatten row i, in place
+            _upsampled_row(wide, y_first, wy, i, row)
+            ri = r[i]
+            for j in range(cols):
+                ri[j] -= row[j]
+        if i == 0:
+            continue
+        k = i - 1  # filter row k: rows k-1, k, k+1 are flat now
+        a = r[max(k - 1, 0)]
+        b = r[k]
+        c = r[min(k + 1, rows - 1)]
+        for j in range(cols):
+            vert[j + 1] = q * a[j] + h * b[j] + q * c[j]
+        vert[0] = vert[1]
+        vert[cols + 1] = vert[cols]
+        ci = cell_row[k]
+        if ci != inv_of:
+            inv_of = ci
+            for j in range(cols):
+                inv_row[j] = inv_var[ci, cell_col[j]]
+        rk, zk, ck = rf[k], z2[k], cand[k]
+        count = 0
+        for j in range(cols):
+            f = q * vert[j] + h * vert[j + 1] + q * vert[j + 2]
+            rk[j] = f
+            zk[j] = f * f * inv_row[j]
+        if has_mask:
+            mk = mask[k]
+            for j in range(cols):
+                z = zk[j]
+                clipped[j] += min(z, c2) * mk[j]
+                fl = np.uint8(z > t2) & mk[j]
+                flags[j] = fl
+                ck[j] = fl * np.uint8(255)
+                count += fl
+        else:
+            for j in range(cols):
+                z = zk[j]
+                clipped[j] += min(z, c2)
+                fl = np.uint8(z > t2)
+                flags[j] = fl
+                ck[j] = fl * np.uint8(255)
+                count += fl
+        if count:
+            for j in range(cols):
+                if flags[j]:
+                    if n < capacity:
+                        points[n, 0] = j
+                        points[n, 1] = k
+                    n += 1
+        if k == rows - 1 or cell_row[k + 1] != ci:  # the cell row is complete
+            _add_blocks(clipped, cell_col_first, cell_sum[ci])
+            clipped[:] = 0.0
+    return n
+
+
+@njit(cache=True, nogil=True)
+def redo_cells(z2: F32, mask: NDArray[np.uint8], boxes: NDArray[np.int64], fill: float, clip2: float,
+               cell_row0: NDArray[np.int64], cell_col0: NDArray[np.int64], cell_row: NDArray[np.int64],
+               cell_col: NDArray[np.int64], cell_sum: F32) -> None:
+    """Redo the sums of the cells the boxes (c0, r0, c1, r1, end exclusive) touch, with
+    ``fill`` instead of min(z2, clip2) at the boxes' pixels (times the mask).
+    cell_row0 / cell_col0: each cell's first pixel row / column, and one past the last."""
+    rows, cols = z2.shape
+    has_mask = mask.shape[0] > 0
+    ch, cw = cell_sum.shape
+    done = np.zeros((ch, cw), np.uint8)
+    c2 = np.float32(clip2)
+    fill32 = np.float32(fill)
+    for b in range(boxes.shape[0]):
+        bc0, br0 = max(boxes[b, 0], 0), max(boxes[b, 1], 0)
+        bc1, br1 = min(boxes[b, 2], cols), min(boxes[b, 3], rows)
+        if bc1 <= bc0 or br1 <= br0:
+            continue
+        for ci in range(cell_row[br0], cell_row[br1 - 1] + 1):
+            for cj in range(cell_col[bc0], cell_col[bc1 - 1] + 1):
+                if done[ci, cj]:
+                    continue
+                done[ci, cj] = 1
+                s = np.float32(0.0)
+                for i in range(cell_row0[ci], cell_row0[ci + 1]):
+                    for j in range(cell_col0[cj], cell_col0[cj + 1]):
+                        inside = False
+                        for o in range(boxes.shape[0]):
+                            if boxes[o, 0] <= j < boxes[o, 2] and boxes[o, 1] <= i < boxes[o, 3]:
+                                inside = True
+                                break
+                        v = fill32 if inside else min(z2[i, j], c2)
+                        if has_mask:
+                            v *= mask[i, j]
+                        s += v
+                cell_sum[ci, cj] = s
+
+
+def first_pixels(block_of: NDArray[np.int64], n_blocks: int) -> NDArray[np.int64]:
+    """Each block's first pixel index along one axis, and one past the last pixel."""
+    return np.searchsorted(block_of, np.arange(n_blocks + 1), side="left").astype(np.int64)
+
+
+@njit(cache=True, nogil=True)
+def block_means(image: NDArray, row_of: NDArray[np.int64], col_first: NDArray[np.int64], counts: F32,
+                out: F32) -> None:
+    """out = the mean of the image over each block (an area-averaged reduction)."""
+    rows, cols = image.shape
+    out[:, :] = 0.0
+    acc = np.zeros(cols, np.float32)
+    for i in range(rows):
+        im = image[i]
+        for j in range(cols):
+            acc[j] += np.float32(im[j])
+        if i == rows - 1 or row_of[i + 1] != row_of[i]:  # the block row is complete
+            _add_blocks(acc, col_first, out[row_of[i]])
+            acc[:] = 0.0
+    bh, bw = out.shape
+    for a in range(bh):
+        for b in range(bw):
+            out[a, b] /= counts[a, b]
