@@ -412,7 +412,7 @@ class SkyBackground:
             if new.any():
                 # cells entering the view start from a cautious deviation (their
                 # neighbours' or twice the typical, the larger) and learn fast (update)
-                level = np.float32(2.0 * float(_large_median(self.var)))
+                level = np.float32(2.0 * float(_large_median(self.var[::2, ::2])))  # (a quarter of them is plenty)
                 self.var[new] = np.maximum(self.var[new], level)
 
     def _warp(self, h: NDArray[np.float64]) -> None:
@@ -506,7 +506,8 @@ class SkyBackground:
         threshold2 = math.inf if k_sigma is None else float(k_sigma) ** 2
         self._n_points = kernels.significance(
             r, small, *self._taps, mask, np.float32(1.0) / spread, self._row_cell, self._col_cell, self._cell_c0,
-            threshold2, float(self.clip_sigma**2), rf, z2, self._cand, self._points, self._cell_sum)
+            threshold2, float(self.clip_sigma**2), rf, z2, self._cand, self._points, self._n_points,
+            self._cell_sum)
         return r, rf, z2
 
     def _smooth_part(self) -> F32:

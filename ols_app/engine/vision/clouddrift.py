@@ -40,10 +40,7 @@ from ols_app.engine.vision.errors import VisionError
 FloatArray = NDArray[np.float64]
 
 
-def _dot(a: NDArray[np.float32], b: NDArray[np.float32]) -> float:
-    """Sum of the products, in float64, without BLAS (whose threads would take the
-    other cores for a few thousand pixels)."""
-    return float(np.multiply(a, b, dtype=np.float64).sum())
+_NO_SKY = np.zeros((0, 0), np.float32)  # the kernels' "no mask"
 
 
 def horizon_line(camera: CameraModel, pose: ArrayLike) -> FloatArray:
@@ -96,7 +93,6 @@ class CloudDrift:
         self._fits = 0  # fits since the first
         self._count = 0  # frames seen
         self.shape: tuple[int, int] | None = None
-        self._grid: tuple[NDArray[np.float32], NDArray[np.float32]] | None = None
         self._block_maps: tuple[Any, ...] | None = None
 
     @property
@@ -191,44 +187,24 @@ class CloudDrift:
              mask: NDArray[np.float32] | None) -> FloatArray | None:
         """m (small pixels, over the lag), or None without texture. ``mask``: each small
         pixel's fraction on the sky."""
-        rows, cols = cur.shape
-        if self._grid is None or self._grid[0].shape != cur.shape:
-            self._grid = tuple(np.mgrid[0:rows, 0:cols].astype(np.float32))
-        ys, xs = self._grid
-        depth = line[0] * xs + line[1] * ys + np.float32(line[2])  # l.p: 0 on the horizon
-        # two directions spanning the points on the line (l.m = 0)
-        e1 = np.cross(line, [0.0, 0.0, 1.0])
+        e1 = np.cross(line, [0.0, 0.0, 1.0])  # two directions spanning the points on the line (l.m = 0)
         e1 /= np.linalg.norm(e1)
         e2 = np.cross(line, e1)
         e2 /= np.linalg.norm(e2)
-        gy, gx = np.gradient(cur)
-        # flow of a unit step along e: s (e_xy - p e_z)
-        f1x, f1y = depth * (e1[0] - xs * e1[2]), depth * (e1[1] - ys * e1[2])
-        f2x, f2y = depth * (e2[0] - xs * e2[2]), depth * (e2[1] - ys * e2[2])
         # the layer is seen above the horizon only; its texture where the gradient stands
         # well above the typical (noise, the smooth sky): clear sky has none to fit
-        g2 = gx * gx + gy * gy
-        weight = ((depth > 0.0) & (g2 > np.float32(9.0) * np.median(g2[::2, ::2]))).astype(np.float32)
-        margin = 4
-        weight[:margin] = weight[-margin:] = 0.0
-        weight[:, :margin] = weight[:, -margin:] = 0.0
-        if mask is not None:  # small pixels wholly on the sky
-            weight *= (mask >= np.float32(1.0)).astype(np.float32)
-        j1 = (gx * f1x + gy * f1y) * weight
-        j2 = (gx * f2x + gy * f2y) * weight
-        a = np.array([[_dot(j1, j1), _dot(j1, j2)],
-                      [_dot(j1, j2), _dot(j2, j2)]])
-        n = float(weight.sum())
+        weight, j1, j2, a, n = kernels.drift_terms(cur, np.asarray(line, np.float64), e1, e2, 4,
+                                                   _NO_SKY if mask is None else mask)
         if n < 100.0 or np.linalg.cond(a) > 1e8:
             return None
+        rows, cols = cur.shape
         theta = np.zeros(2)
         for _ in range(self.iterations):
             m = theta[0] * e1 + theta[1] * e2
             hw = (np.eye(3) + np.outer(m, line)) @ t_old
             warped = cv2.warpPerspective(old, hw, (cols, rows), flags=cv2.INTER_LINEAR,
                                          borderMode=cv2.BORDER_REPLICATE)
-            resid = (warped - cur) * weight
-            step = np.linalg.solve(a, np.array([_dot(j1, resid), _dot(j2, resid)]))
+            step = np.linalg.solve(a, np.array(kernels.drift_step_sums(warped, cur, weight, j1, j2)))
             theta += step
             if float(np.max(np.abs(step))) < 1e-4:
                 break

@@ -647,6 +647,8 @@ class SkyDetector:
         h = None if homography is None else check_homography(homography)
         if mask is not None:
             check_mask(mask, gray.shape)
+            if mask.all():  # all sky: the same as none, and the per-pixel passes skip it
+                mask = None
         bg = self.background
         drift = None if horizon is None else self.clouds.update(gray, h, horizon, mask)
         self._drift = drift

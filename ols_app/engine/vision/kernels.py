@@ -86,6 +86,26 @@ def _add_blocks(row: F32, first: NDArray[np.int64], out: F32) -> None:
 
 
 @njit(cache=True, nogil=True)
+def _residual_row(image: NDArray, mean: F32, kappa: float, i: int, out: F32) -> None:
+    # row i of image - mean + kappa * Laplacian(mean)
+    rows, cols = mean.shape
+    m = mean[i]
+    im = image[i]
+    if kappa != 0.0 and cols > 1 and rows > 1:
+        k = np.float32(kappa)
+        four = np.float32(4.0)
+        mu = mean[i - 1] if i > 0 else mean[1]
+        md = mean[i + 1] if i < rows - 1 else mean[rows - 2]
+        for j in range(1, cols - 1):
+            out[j] = (np.float32(im[j]) - m[j]) + k * ((mu[j] + md[j] + m[j - 1] + m[j + 1]) - four * m[j])
+        out[0] = (np.float32(im[0]) - m[0]) + k * _laplacian_at(mean, i, 0)
+        out[cols - 1] = (np.float32(im[cols - 1]) - m[cols - 1]) + k * _laplacian_at(mean, i, cols - 1)
+    else:
+        for j in range(cols):
+            out[j] = np.float32(im[j]) - m[j]
+
+
+@njit(cache=True, nogil=True)
 def residual(image: NDArray, mean: F32, kappa: float, mask: NDArray[np.uint8],
              row_of: NDArray[np.int64], col_first: NDArray[np.int64], r: F32, block_sum: F32) -> None:
     """r = image - mean + kappa * Laplacian(mean); block_sum (zeroed here) gets the sum
@@ -93,24 +113,11 @@ def residual(image: NDArray, mean: F32, kappa: float, mask: NDArray[np.uint8],
     ``col_first``: the blocks' first columns and one past the last (:func:`first_pixels`)."""
     rows, cols = mean.shape
     has_mask = mask.shape[0] > 0
-    k = np.float32(kappa)
-    four = np.float32(4.0)
     block_sum[:, :] = 0.0
     acc = np.zeros(cols, np.float32)  # the block row's column sums so far
     for i in range(rows):
-        m = mean[i]
-        im = image[i]
         ri = r[i]
-        if kappa != 0.0 and cols > 1:
-            mu = mean[i - 1] if i > 0 else mean[1]
-            md = mean[i + 1] if i < rows - 1 else mean[rows - 2]
-            for j in range(1, cols - 1):
-                ri[j] = (np.float32(im[j]) - m[j]) + k * ((mu[j] + md[j] + m[j - 1] + m[j + 1]) - four * m[j])
-            ri[0] = (np.float32(im[0]) - m[0]) + k * _laplacian_at(mean, i, 0)
-            ri[cols - 1] = (np.float32(im[cols - 1]) - m[cols - 1]) + k * _laplacian_at(mean, i, cols - 1)
-        else:
-            for j in range(cols):
-                ri[j] = np.float32(im[j]) - m[j]
+        _residual_row(image, mean, kappa, i, ri)
         if has_mask:
             mi = mask[i]
             for j in range(cols):
@@ -186,19 +193,31 @@ def subtract_upsampled(r: F32, small: F32, y_first: NDArray[np.int64], wy: F32,
 
 
 @njit(cache=True, nogil=True)
+def _clear(cand: NDArray[np.uint8], points: NDArray[np.int32], n: int) -> None:
+    # zero the n listed pixels of cand, or all of it when they were not all listed
+    if n > points.shape[0]:
+        cand[:, :] = 0
+        return
+    for p in range(n):
+        cand[points[p, 1], points[p, 0]] = 0
+
+
+@njit(cache=True, nogil=True)
 def significance(r: F32, small: F32, y_first: NDArray[np.int64], wy: F32,
                  x_first: NDArray[np.int64], wx: F32, mask: NDArray[np.uint8],
                  inv_var: F32, cell_row: NDArray[np.int64], cell_col: NDArray[np.int64],
                  cell_col_first: NDArray[np.int64], threshold2: float, clip2: float, rf: F32, z2: F32,
-                 cand: NDArray[np.uint8], points: NDArray[np.int32], cell_sum: F32) -> int:
+                 cand: NDArray[np.uint8], points: NDArray[np.int32], n_before: int, cell_sum: F32) -> int:
     """The flattened residual's significance, in one pass.
 
-    r -= small resampled to r's size (in place); rf = the 3x3 binomial of r (border
+    r (the residual, :func:`residual`) -= ``small`` (its smooth part per block)
+    resampled to the pixels, in place; rf = the 3x3 binomial of r (border
     replicated); z2 = rf^2 * inv_var of the pixel's cell; cand = 255 where z2 exceeds
     threshold2 (and the mask is set), else 0, and those pixels' (u, v) in points (as
     many as fit); cell_sum (zeroed here) = the sum over each cell of min(z2, clip2)
     (times the mask). Returns the number of candidate pixels (possibly more than
-    points holds)."""
+    points holds). ``cand`` must hold the last call's result, whose count was
+    ``n_before``: only those pixels are cleared (all of it when they did not fit)."""
     rows, cols = r.shape
     has_mask = mask.shape[0] > 0
     capacity = points.shape[0]
@@ -206,18 +225,18 @@ def significance(r: F32, small: F32, y_first: NDArray[np.int64], wy: F32,
     c2 = np.float32(clip2)
     q, h = np.float32(0.25), np.float32(0.5)
     cell_sum[:, :] = 0.0
+    _clear(cand, points, n_before)
     wide = _wide(small, x_first, wx, cols)
     row = np.empty(cols, np.float32)
     vert = np.empty(cols + 2, np.float32)  # with the replicated border at both ends
     inv_row = np.empty(cols, np.float32)
     clipped = np.zeros(cols, np.float32)  # the cell row's column sums so far
-    flags = np.empty(cols, np.uint8)
     inv_of = -1
     n = 0
     for i in range(rows + 1):
         if i < rows:  # flatten row i, in place
-            _upsampled_row(wide, y_first, wy, i, row)
             ri = r[i]
+            _upsampled_row(wide, y_first, wy, i, row)
             for j in range(cols):
                 ri[j] -= row[j]
         if i == 0:
@@ -235,8 +254,7 @@ def significance(r: F32, small: F32, y_first: NDArray[np.int64], wy: F32,
             inv_of = ci
             for j in range(cols):
                 inv_row[j] = inv_var[ci, cell_col[j]]
-        rk, zk, ck = rf[k], z2[k], cand[k]
-        count = 0
+        rk, zk = rf[k], z2[k]
         for j in range(cols):
             f = q * vert[j] + h * vert[j + 1] + q * vert[j + 2]
             rk[j] = f
@@ -244,23 +262,19 @@ def significance(r: F32, small: F32, y_first: NDArray[np.int64], wy: F32,
         if has_mask:
             mk = mask[k]
             for j in range(cols):
-                z = zk[j]
-                clipped[j] += min(z, c2) * mk[j]
-                fl = np.uint8(z > t2) & mk[j]
-                flags[j] = fl
-                ck[j] = fl * np.uint8(255)
-                count += fl
+                clipped[j] += min(zk[j], c2) * mk[j]
         else:
             for j in range(cols):
-                z = zk[j]
-                clipped[j] += min(z, c2)
-                fl = np.uint8(z > t2)
-                flags[j] = fl
-                ck[j] = fl * np.uint8(255)
-                count += fl
+                clipped[j] += min(zk[j], c2)
+        # candidates are rare: counted first (no branch), listed only in rows that hold one
+        count = np.int32(0)
+        for j in range(cols):
+            count += np.int32(zk[j] > t2)
         if count:
+            ck = cand[k]
             for j in range(cols):
-                if flags[j]:
+                if zk[j] > t2 and (not has_mask or mask[k, j]):
+                    ck[j] = 255
                     if n < capacity:
                         points[n, 0] = j
                         points[n, 1] = k
@@ -332,3 +346,77 @@ def block_means(image: NDArray, row_of: NDArray[np.int64], col_first: NDArray[np
     for a in range(bh):
         for b in range(bw):
             out[a, b] /= counts[a, b]
+
+
+# ---------------------------------------------------------------------- cloud drift
+@njit(cache=True, nogil=True)
+def drift_terms(cur: F32, line: NDArray[np.float64], e1: NDArray[np.float64], e2: NDArray[np.float64],
+                margin: int, sky: F32) -> tuple[F32, F32, F32, NDArray[np.float64], float]:
+    """The cloud drift's Gauss-Newton terms on a small frame
+    (:meth:`~ols_app.engine.vision.clouddrift.CloudDrift`): per pixel the weight (above
+    the horizon, the gradient's square over 9 times its median over every other pixel of
+    every other row, ``margin`` px off the edges, wholly on the sky where ``sky`` (each
+    pixel's fraction on it) is given), and the weighted image change of a unit step
+    along e1 and e2 (j1, j2); the normal matrix of (j1, j2) and the weights' sum."""
+    rows, cols = cur.shape
+    gx = np.empty((rows, cols), np.float32)
+    gy = np.empty((rows, cols), np.float32)
+    g2 = np.empty((rows, cols), np.float32)
+    for i in range(rows):  # np.gradient's differences: central inside, one-sided at the edges
+        for j in range(cols):
+            if cols == 1:
+                dx = np.float32(0.0)
+            elif j == 0:
+                dx = cur[i, 1] - cur[i, 0]
+            elif j == cols - 1:
+                dx = cur[i, j] - cur[i, j - 1]
+            else:
+                dx = np.float32(0.5) * (cur[i, j + 1] - cur[i, j - 1])
+            if rows == 1:
+                dy = np.float32(0.0)
+            elif i == 0:
+                dy = cur[1, j] - cur[0, j]
+            elif i == rows - 1:
+                dy = cur[i, j] - cur[i - 1, j]
+            else:
+                dy = np.float32(0.5) * (cur[i + 1, j] - cur[i - 1, j])
+            gx[i, j], gy[i, j] = dx, dy
+            g2[i, j] = dx * dx + dy * dy
+    level = np.float32(9.0) * np.float32(np.median(g2[::2, ::2]))
+    has_sky = sky.shape[0] > 0
+    w = np.zeros((rows, cols), np.float32)
+    j1 = np.zeros((rows, cols), np.float32)
+    j2 = np.zeros((rows, cols), np.float32)
+    a = np.zeros((2, 2))
+    n = 0.0
+    for i in range(margin, rows - margin):
+        for j in range(margin, cols - margin):
+            depth = line[0] * j + line[1] * i + line[2]  # l.p: 0 on the horizon
+            if depth <= 0.0 or g2[i, j] <= level or (has_sky and sky[i, j] < 1.0):
+                continue
+            f1x, f1y = depth * (e1[0] - j * e1[2]), depth * (e1[1] - i * e1[2])
+            f2x, f2y = depth * (e2[0] - j * e2[2]), depth * (e2[1] - i * e2[2])
+            v1 = np.float32(gx[i, j] * f1x + gy[i, j] * f1y)
+            v2 = np.float32(gx[i, j] * f2x + gy[i, j] * f2y)
+            w[i, j], j1[i, j], j2[i, j] = 1.0, v1, v2
+            a[0, 0] += float(v1) * v1
+            a[0, 1] += float(v1) * v2
+            a[1, 1] += float(v2) * v2
+            n += 1.0
+    a[1, 0] = a[0, 1]
+    return w, j1, j2, a, n
+
+
+@njit(cache=True, nogil=True)
+def drift_step_sums(warped: F32, cur: F32, w: F32, j1: F32, j2: F32) -> tuple[float, float]:
+    """(j1 . e, j2 . e), e the weighted change (warped - cur) * w."""
+    s1 = 0.0
+    s2 = 0.0
+    rows, cols = cur.shape
+    for i in range(rows):
+        for j in range(cols):
+            if w[i, j] != 0.0:
+                e = float((warped[i, j] - cur[i, j]) * w[i, j])
+                s1 += j1[i, j] * e
+                s2 += j2[i, j] * e
+    return s1, s2

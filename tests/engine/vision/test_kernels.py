@@ -50,7 +50,7 @@ def test_residual_is_the_frame_less_the_sharpened_mean_with_its_block_sums(rows,
     np.testing.assert_allclose(sums, _block_sum_numpy(src, row_of, col_of, bh, bw), atol=2e-3)
     # block_sums does the same for any float image
     again = np.zeros_like(sums)
-    K.block_sums(r, mask if masked else NO_MASK, row_of, col_first, again)
+    K.block_sums(expected, mask if masked else NO_MASK, row_of, col_first, again)
     np.testing.assert_allclose(again, sums, atol=2e-3)
 
 
@@ -73,32 +73,46 @@ def test_upsampling_matches_opencvs_bilinear_resize(rows, cols, sr, sc):
     np.testing.assert_allclose(r, expected, atol=1e-4)
 
 
+def _significance(image, mean, kappa, small, mask, inv_var, cell_row, cell_col, threshold2, cand, points,
+                  n_before, r, rf, z2, cell_sum):
+    """The background's two passes: the residual, then its significance."""
+    rows, cols = mean.shape
+    sr, sc = small.shape
+    row_of, _, col_first, _ = _blocks(rows, cols, sr, sc)
+    K.residual(image, mean, kappa, mask, row_of, col_first, r, np.zeros_like(small))
+    return K.significance(r, small, *K.linear_taps(rows, sr), *K.linear_taps(cols, sc), mask,
+                          inv_var, cell_row, cell_col, K.first_pixels(cell_col, inv_var.shape[1]), threshold2, 9.0,
+                          rf, z2, cand, points, n_before, cell_sum)
+
+
 @pytest.mark.parametrize("rows, cols, cell", [(96, 128, 4), (61, 83, 4)])
+@pytest.mark.parametrize("kappa", [0.0, 0.3])
 @pytest.mark.parametrize("masked", [False, True])
-def test_significance_pass_equals_the_opencv_chain(rows, cols, cell, masked):
+def test_significance_pass_equals_the_opencv_chain(rows, cols, cell, kappa, masked):
     rng = np.random.default_rng(5)
-    r = rng.normal(0.0, 2.0, (rows, cols)).astype(np.float32)
-    r[30, 40] += 40.0  # a target or two
-    r[10:12, 70:72] -= 30.0
+    image, mean, mask = _frame(rows, cols)
+    image[30, 40] = 250  # a target or two
+    image[10:12, 70:72] = 40
     bh, bw = rows // 6, cols // 6
     small = rng.normal(0.0, 0.5, (bh, bw)).astype(np.float32)
     ch, cw = -(-rows // cell), -(-cols // cell)
     cell_row, cell_col = K.block_map(rows, ch), K.block_map(cols, cw)
     inv_var = (1.0 / rng.uniform(0.5, 2.0, (ch, cw))).astype(np.float32)
-    _, _, mask = _frame(rows, cols)
     m = mask if masked else NO_MASK
-    rf, z2 = np.empty_like(r), np.empty_like(r)
-    cand = np.full((rows, cols), 7, np.uint8)
+    r, rf, z2 = (np.empty((rows, cols), np.float32) for _ in range(3))
+    cand = np.full((rows, cols), 7, np.uint8)  # cleared: its pixels were not all listed
     points = np.empty((1000, 2), np.int32)
     cell_sum = np.full((ch, cw), 5.0, np.float32)
-    flat = r - cv2.resize(small, (cols, rows), interpolation=cv2.INTER_LINEAR)
-    n = K.significance(r, small, *K.linear_taps(rows, bh), *K.linear_taps(cols, bw), m, inv_var, cell_row,
-                       cell_col, K.first_pixels(cell_col, cw), 9.0, 9.0, rf, z2, cand, points, cell_sum)
+    n = _significance(image, mean, kappa, small, m, inv_var, cell_row, cell_col, 9.0, cand, points, 10**9,
+                      r, rf, z2, cell_sum)
+    lap = cv2.Laplacian(mean, cv2.CV_32F, ksize=1)
+    flat = (image.astype(np.float32) - mean + np.float32(kappa) * lap
+            - cv2.resize(small, (cols, rows), interpolation=cv2.INTER_LINEAR))
     np.testing.assert_allclose(r, flat, atol=1e-4)
     rf_cv = cv2.sepFilter2D(flat, cv2.CV_32F, BINOMIAL, BINOMIAL, borderType=cv2.BORDER_REPLICATE)
     np.testing.assert_allclose(rf, rf_cv, atol=1e-4)
     z2_np = rf_cv * rf_cv * inv_var[cell_row[:, None], cell_col[None, :]]
-    np.testing.assert_allclose(z2, z2_np, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(z2, z2_np, rtol=1e-4, atol=1e-4)
     above = (z2 > 9.0) & (mask.astype(bool) if masked else True)
     assert np.array_equal(cand, np.where(above, 255, 0).astype(np.uint8))
     assert n == int(above.sum()) and n > 2
@@ -106,12 +120,22 @@ def test_significance_pass_equals_the_opencv_chain(rows, cols, cell, masked):
     assert listed == {(int(u), int(v)) for v, u in zip(*np.nonzero(above))}
     clipped = np.minimum(z2, 9.0) * (mask if masked else 1)
     np.testing.assert_allclose(cell_sum, _block_sum_numpy(clipped, cell_row, cell_col, ch, cw), rtol=1e-4, atol=1e-3)
+    # the next frame clears the listed pixels of the last one before marking its own
+    image1, mean1, _ = _frame(rows, cols, seed=1)
+    n1 = _significance(image1, mean1, kappa, small, m, inv_var, cell_row, cell_col, 9.0, cand, points, n,
+                       r, rf, z2, cell_sum)
+    above1 = (z2 > 9.0) & (mask.astype(bool) if masked else True)
+    assert np.array_equal(cand, np.where(above1, 255, 0).astype(np.uint8)) and n1 == int(above1.sum())
     # more candidate pixels than the list holds: all counted, as many listed as fit
     few = np.empty((2, 2), np.int32)
-    r2 = rng.normal(0.0, 2.0, (rows, cols)).astype(np.float32)
-    n2 = K.significance(r2, small, *K.linear_taps(rows, bh), *K.linear_taps(cols, bw), m, inv_var, cell_row,
-                        cell_col, K.first_pixels(cell_col, cw), 0.01, 9.0, rf, z2, cand, few, cell_sum)
+    n2 = _significance(image, mean, kappa, small, m, inv_var, cell_row, cell_col, 0.01, cand, few, n1,
+                       r, rf, z2, cell_sum)
     assert n2 == int(np.count_nonzero(cand)) > 2
+    # and the frame after that clears it all
+    flat_sky = np.round(mean).clip(0, 255).astype(np.uint8)
+    _significance(flat_sky, flat_sky.astype(np.float32), 0.0, np.zeros_like(small), m, inv_var, cell_row, cell_col,
+                  9.0, cand, few, n2, r, rf, z2, cell_sum)
+    assert not cand.any()
 
 
 def test_redo_cells_fills_the_boxes_pixels_once_where_boxes_overlap():
