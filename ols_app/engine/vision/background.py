@@ -285,8 +285,11 @@ class SkyBackground:
         self._taps = (*kernels.linear_taps(h, bh), *kernels.linear_taps(w, bw))
         self._cand = np.zeros((h, w), np.uint8)
         self._points = np.empty((_MAX_POINTS, 2), np.int32)
+        self._point_z2 = np.empty(_MAX_POINTS, np.float32)
         self._n_points = 0
         self._k_sigma: float | None = None
+        self._maps_whole = True  # the maps hold the whole frame (else: where filled)
+        self._raw = np.empty((h, w), np.float32)  # the residual before flattening (search)
         self._r = np.empty((h, w), np.float32)
         self._rf = np.empty((h, w), np.float32)
         self._z2 = np.empty((h, w), np.float32)
@@ -477,8 +480,31 @@ class SkyBackground:
         each; buffers reused by the next frame). The significance is against the larger
         of the cell's own and its neighbours' variance (``spread_cells``). With
         ``k_sigma`` the pixels above it are found in the same pass (:meth:`candidates`)."""
+        self._pass(image, k_sigma, whole=True)
+        return self._r, self._rf, self._z2
+
+    def search(self, image: NDArray[Any], k_sigma: float) -> None:
+        """:meth:`significance` without the maps: the pixels above ``k_sigma`` and what
+        :meth:`update` needs. The maps (:meth:`maps`) are then made only where
+        :meth:`fill` asks for them: the detector needs them round a few candidates, and
+        writing three frame-sized arrays is a good part of a frame's time."""
+        self._pass(image, k_sigma, whole=False)
+
+    def maps(self) -> tuple[F32, F32, F32]:
+        """The buffers of the maps (residual, filtered residual, squared significance):
+        all of the frame after :meth:`significance`, after :meth:`search` the parts
+        :meth:`fill` was asked for."""
+        return self._r, self._rf, self._z2
+
+    def fill(self, c0: int, r0: int, c1: int, r1: int) -> None:
+        """Make the maps over the pixels [r0:r1, c0:c1] (end exclusive) after :meth:`search`."""
+        if self._maps_whole:
+            return
+        kernels.maps_window(self._raw, self._small, *self._taps, self._inv_spread, self._row_cell, self._col_cell,
+                            int(c0), int(r0), int(c1), int(r1), self._r, self._rf, self._z2)
+
+    def _pass(self, image: NDArray[Any], k_sigma: float | None, whole: bool) -> None:
         assert self.mean is not None and self.var is not None and self.age is not None
-        r, rf, z2 = self._r, self._rf, self._z2
         mask = _NO_MASK if self._mask_u8 is None else self._mask_u8
         kappa = 0.0
         if self.moving or self.drifting:
@@ -490,8 +516,9 @@ class SkyBackground:
                 kappa = min(max(-rl / ll, 0.0), 2.0)
         self.sharpen = kappa
         # residual and its blocks' sums (the smooth part, _flatten), then the rest in one pass
-        kernels.residual(image, self.mean, kappa, mask, self._block_row, self._block_c0, r, self._block_sum)
-        small = self._smooth_part()
+        raw = self._r if whole else self._raw
+        kernels.residual(image, self.mean, kappa, mask, self._block_row, self._block_c0, raw, self._block_sum)
+        self._small = self._smooth_part()
         np.maximum(self.var, self._floor, out=self.var)
         if self.spread_cells == 0:
             spread = self.var
@@ -501,14 +528,15 @@ class SkyBackground:
             sky = np.where(self._sky_cells > 0.5, self.var, self._floor)
             spread = np.maximum(cv2.dilate(sky, self._spread_kernel, borderType=cv2.BORDER_REPLICATE), self.var)
         self._spread = spread
+        self._inv_spread = np.float32(1.0) / spread
         self._texture = None
         self._k_sigma = None if k_sigma is None else float(k_sigma)
         threshold2 = math.inf if k_sigma is None else float(k_sigma) ** 2
+        self._maps_whole = whole
         self._n_points = kernels.significance(
-            r, small, *self._taps, mask, np.float32(1.0) / spread, self._row_cell, self._col_cell, self._cell_c0,
-            threshold2, float(self.clip_sigma**2), rf, z2, self._cand, self._points, self._n_points,
-            self._cell_sum)
-        return r, rf, z2
+            raw, self._small, *self._taps, mask, self._inv_spread, self._row_cell, self._col_cell, self._cell_c0,
+            threshold2, float(self.clip_sigma**2), self._rf, self._z2, self._cand, self._points, self._point_z2,
+            self._n_points, self._cell_sum, whole)
 
     def _smooth_part(self) -> F32:
         """The residual's smooth part per block from the blocks' sums: the median of the
@@ -535,17 +563,25 @@ class SkyBackground:
         :meth:`searchable`."""
         if self._k_sigma is not None and float(k_sigma) == self._k_sigma:
             return self._cand
+        self._fill_all()
         cand = cv2.compare(self._z2, float(k_sigma) ** 2, cv2.CMP_GT)
         if self._mask_u8 is not None:
             cv2.multiply(cand, self._mask_u8, dst=cand)
         return cand
 
-    def candidate_points(self, k_sigma: float) -> NDArray[np.int32] | None:
-        """(N, 2) int32 (u, v) of the pixels :meth:`candidates` marks, when the
-        significance pass listed them all (None: take them from the mask)."""
+    def candidate_points(self, k_sigma: float) -> tuple[NDArray[np.int32], F32] | None:
+        """(N, 2) int32 (u, v) of the pixels :meth:`candidates` marks and their squared
+        significance (N,), when the significance pass listed them all (None: take them
+        from the mask)."""
         if self._k_sigma is None or float(k_sigma) != self._k_sigma or self._n_points > len(self._points):
             return None
-        return self._points[:self._n_points]
+        return self._points[:self._n_points], self._point_z2[:self._n_points]
+
+    def _fill_all(self) -> None:
+        if not self._maps_whole:
+            rows, cols = self.shape  # type: ignore[misc]
+            self.fill(0, 0, cols, rows)
+            self._maps_whole = True
 
     def searchable(self, u: float, v: float) -> bool:
         """True when the model has seen pixel (u, v) for ``min_age_frames`` frames."""
@@ -607,6 +643,12 @@ class SkyBackground:
         boxes = list(hold) + list(exclude)
         mask = _NO_MASK if self._mask_u8 is None else self._mask_u8
         if boxes:
+            for c0, r0, c1, r1 in boxes:  # the maps over the boxes' cells
+                if c1 <= c0 or r1 <= r0:
+                    continue
+                cr0, cr1 = self._row_cell[max(r0, 0)], self._row_cell[min(r1, self.shape[0]) - 1]  # type: ignore[index]
+                cc0, cc1 = self._col_cell[max(c0, 0)], self._col_cell[min(c1, self.shape[1]) - 1]  # type: ignore[index]
+                self.fill(self._cell_c0[cc0], self._cell_r0[cr0], self._cell_c0[cc1 + 1], self._cell_r0[cr1 + 1])
             kernels.redo_cells(self._z2, mask, np.array(boxes, np.int64).reshape(-1, 4), self._clip_mean,
                                float(self.clip_sigma**2), self._cell_r0, self._cell_c0, self._row_cell,
                                self._col_cell, self._cell_sum)

@@ -46,6 +46,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from ols_app.engine.vision import kernels
 from ols_app.engine.vision.background import FILTER_VARIANCE_GAIN, SPATIAL_REACH, SkyBackground, spatial_maps
 from ols_app.engine.vision.clouddrift import CloudDrift
 from ols_app.engine.vision.egomotion import check_homography, is_identity, warp_points
@@ -196,7 +197,8 @@ class _Component:
 
 def _components(mask: NDArray[np.uint8], z2: F32, rf: F32, max_count: int,
                 reject: Callable[[int, int, int, int, int], bool] | None = None,
-                points: NDArray[np.int32] | None = None) -> list[_Component]:
+                points: tuple[NDArray[np.int32], F32] | None = None,
+                fill: Callable[[int, int, int, int], None] | None = None) -> list[_Component]:
     """Connected blobs (8-connected) of a sparse uint8 mask, strongest first, at most
     max_count.
 
@@ -204,22 +206,24 @@ def _components(mask: NDArray[np.uint8], z2: F32, rf: F32, max_count: int,
     16 x 16 cells first and only the groups' bounding boxes are labelled, isolated groups
     before crowded ones. ``reject(c0, r0, cols, rows, area)`` True: a blob the caller
     will drop on its box and area alone; it is left out (not measured) unless it counts
-    in which max_count are kept. ``points``: the mask's pixels (N, 2) (u, v), when known."""
+    in which max_count are kept. ``points``: the mask's pixels (N, 2) (u, v) and their
+    z2 (N,), when known. ``fill(c0, r0, c1, r1)``: makes z2 and rf over those pixels
+    before they are read (maps made only where needed); None: they are whole."""
     if points is None:
         found = cv2.findNonZero(mask)
         if found is None:
             return []
         pts = found.reshape(-1, 2)
-    elif len(points) == 0:
+        pz2 = z2[pts[:, 1], pts[:, 0]]
+    elif len(points[0]) == 0:
         return []
     else:
-        pts = points
+        pts, pz2 = points
     if len(pts) > _MAX_CANDIDATE_PIXELS:
         # the frame does not fit the model (a jump in exposure, a scene cut): keep the
         # strongest pixels only
-        vals = z2[pts[:, 1], pts[:, 0]]
-        keep = np.argpartition(-vals, _MAX_CANDIDATE_PIXELS)[:_MAX_CANDIDATE_PIXELS]
-        pts = pts[keep]
+        keep = np.argpartition(-pz2, _MAX_CANDIDATE_PIXELS)[:_MAX_CANDIDATE_PIXELS]
+        pts, pz2 = pts[keep], pz2[keep]
         mask = np.zeros_like(mask)
         mask[pts[:, 1], pts[:, 0]] = 255
     rows, cols = mask.shape
@@ -231,7 +235,7 @@ def _components(mask: NDArray[np.uint8], z2: F32, rf: F32, max_count: int,
     # max_count components are found the rest are not labelled (a textured cloud may hold
     # hundreds, and a target is rarely one of a crowd)
     gmax = np.zeros(n, np.float32)
-    np.maximum.at(gmax, glab[pts[:, 1] >> _GROUP_SHIFT, pts[:, 0] >> _GROUP_SHIFT], z2[pts[:, 1], pts[:, 0]])
+    np.maximum.at(gmax, glab[pts[:, 1] >> _GROUP_SHIFT, pts[:, 0] >> _GROUP_SHIFT], pz2)
     crowded = stats[1:, cv2.CC_STAT_AREA] > 4
     order = np.lexsort((-gmax[1:], crowded)) + 1
     out: list[Any] = []  # _Component, or the arguments of _component for a rejected one
@@ -244,6 +248,8 @@ def _components(mask: NDArray[np.uint8], z2: F32, rf: F32, max_count: int,
         x0, y0 = int(gx) * side, int(gy) * side
         x1, y1 = min(cols, int(gx + gww) * side), min(rows, int(gy + ghh) * side)
         sub = mask[y0:y1, x0:x1]
+        if fill is not None:
+            fill(x0, y0, x1, y1)
         m, labels, st, _ = cv2.connectedComponentsWithStats(sub, connectivity=8)
         zsub = z2[y0:y1, x0:x1]
         for i, (cx, cy, cw, chh, area) in enumerate(st[1:m].tolist(), start=1):
@@ -287,75 +293,30 @@ def _component(labels: NDArray[np.int32], zsub: F32, rf: F32, i: int, cx: int, c
     return _Component(pu, pv, sign * math.sqrt(float(zz.flat[k])), area, cx + x0, cy + y0, cw, chh, elong)
 
 
-def _measure(comp: _Component, r: F32, rf: F32, sigma_pixel: float, score: float) -> Detection | None:
+def _measure(comp: _Component, r: F32, rf: F32, sigma_pixel: float, score: float,
+             fill: Callable[[int, int, int, int], None] | None = None) -> Detection | None:
     """Centroid, its sigma, size and contrast of one component from the residual r (raw)
-    and rf (filtered), per-pixel noise sigma_pixel (DN)."""
+    and rf (filtered), per-pixel noise sigma_pixel (DN). ``fill``: as for _components."""
     rows, cols = r.shape
     sign = 1.0 if comp.peak_z >= 0.0 else -1.0
     half = int(min(15, max(3, math.ceil(max(comp.cols, comp.rows) / 2.0) + 2)))
     pu, pv = comp.peak_u, comp.peak_v
     x0, x1 = max(0, pu - half), min(cols, pu + half + 1)
     y0, y1 = max(0, pv - half), min(rows, pv + half + 1)
+    if fill is not None:  # (the component's own pixels were made with its group's)
+        fill(x0, y0, x1, y1)
     win = sign * r[y0:y1, x0:x1].astype(np.float64)
     fwin = sign * rf[y0:y1, x0:x1]
-    xs = np.arange(x0, x1, dtype=np.float64)[None, :]
-    ys = np.arange(y0, y1, dtype=np.float64)[:, None]
     # size: the half-maximum area of the filtered residual
     fpeak = float(sign * rf[pv, pu])
     n_half = int(np.count_nonzero(fwin >= 0.5 * fpeak))
     size = 2.0 * math.sqrt(max(n_half, 1) / math.pi)
     sw = max(0.8, size / 2.355)
-    # Gaussian-windowed centroid, iterated from the peak pixel; the window is separable,
-    # so each step is two 1-D weights and two small matrix-vector products
-    xv = xs[0]
-    yv = ys[:, 0]
-    inv2 = 1.0 / (2.0 * sw * sw)
-    cu, cv_ = float(pu), float(pv)
-    ok = False
-    # both 1-D weights in one pass: the x then the y coordinates, each less its centre
-    nx = xv.size
-    xy = np.concatenate([xv, yv])
-    is_x = np.arange(xy.size) < nx
-    for _ in range(10):
-        g = np.where(is_x, cu, cv_)
-        np.subtract(xy, g, out=g)
-        np.square(g, out=g)
-        g *= -inv2
-        np.exp(g, out=g)
-        gx, gy = g[:nx], g[nx:]
-        col = gy @ win  # sum over rows, per column
-        row = win @ gx  # sum over columns, per row
-        s = float(col @ gx)
-        if s <= 0.0:
-            break
-        nu, nv = float((col * gx) @ xv) / s, float((row * gy) @ yv) / s
-        if abs(nu - pu) > half - 1 or abs(nv - pv) > half - 1:
-            break
-        ok = True
-        done = abs(nu - cu) < 2e-3 and abs(nv - cv_) < 2e-3
-        cu, cv_ = nu, nv
-        if done:
-            break
-    if not ok:
-        cu, cv_ = float(pu), float(pv)
+    ok, cu, cv_, den_u, den_v, num_u, num_v = kernels.windowed_centroid(win, x0, y0, pu, pv, half, sw)
+    if not ok or den_u <= 0.0 or den_v <= 0.0:
         sigma = max(comp.cols, comp.rows) / math.sqrt(12.0)
     else:
-        # linearised error of the windowed centroid (it solves sum w (x - c) I = 0):
-        # var = s_pix^2 sum w^2 (x - c)^2 / (sum I w (1 - (x - c)^2 / sw^2))^2, per axis
-        gx = np.exp(-((xv - cu) ** 2) * inv2)
-        gy = np.exp(-((yv - cv_) ** 2) * inv2)
-        dx, dy = xv - cu, yv - cv_
-        col = gy @ win
-        row = win @ gx
-        den_u = float(col @ (gx * (1.0 - dx * dx / (sw * sw))))
-        den_v = float(row @ (gy * (1.0 - dy * dy / (sw * sw))))
-        sx2, sy2 = float(gx @ gx), float(gy @ gy)
-        num_u = float((gx * gx) @ (dx * dx)) * sy2 * sigma_pixel**2
-        num_v = float((gy * gy) @ (dy * dy)) * sx2 * sigma_pixel**2
-        if den_u <= 0.0 or den_v <= 0.0:
-            sigma = max(comp.cols, comp.rows) / math.sqrt(12.0)
-        else:
-            sigma = math.sqrt(0.5 * (num_u / den_u**2 + num_v / den_v**2))
+        sigma = sigma_pixel * math.sqrt(0.5 * (num_u / den_u**2 + num_v / den_v**2))
     # mean residual over the component's pixels above threshold
     box = pixel_box(comp.c0, comp.r0, comp.cols, comp.rows)
     sub = r[comp.r0:comp.r0 + comp.rows, comp.c0:comp.c0 + comp.cols]
@@ -657,8 +618,8 @@ class SkyDetector:
             self._warp_tracks(h)
         if bg.ready:
             bg.set_mask(mask)
-            r, rf, z2 = bg.significance(gray, cfg.k_sigma)
-            dets = self._temporal(gray, r, rf, z2)
+            bg.search(gray, cfg.k_sigma)
+            dets = self._temporal(gray)
         elif bg.frames % _WARMUP_STRIDE == 0 or bg.frames == cfg.min_age_frames - 1:
             # warm-up: the spatial detector seeds candidates (on every few frames: it is
             # slow over clouds); nothing is confirmed before the background model exists
@@ -745,18 +706,23 @@ class SkyDetector:
                 bg.inpaint(*px, sign)
 
     # -- candidates
-    def _temporal(self, image: NDArray[Any], r: F32, rf: F32, z2: F32) -> list[Detection]:
+    def _temporal(self, image: NDArray[Any]) -> list[Detection]:
         cfg = self.config
         bg = self.background
         assert bg.mean is not None
         cand = bg.candidates(cfg.k_sigma)  # on the sky mask bg.set_mask was given
+        points = bg.candidate_points(cfg.k_sigma)
+        rows, cols = image.shape
+        if points is None:  # too many to list: the maps are needed everywhere
+            bg.fill(0, 0, cols, rows)
+        r, rf, z2 = bg.maps()  # made where bg.fill is asked for
         out = []
         shape = image.shape
 
         def reject(c0: int, r0: int, cols: int, rows: int, area: int) -> bool:
             return _box_rejected(c0, r0, cols, rows, area, cfg.min_area_px, cfg.max_size_px, shape, cfg.border_px)
 
-        for comp in _components(cand, z2, rf, cfg.max_candidates * 2, reject, bg.candidate_points(cfg.k_sigma)):
+        for comp in _components(cand, z2, rf, cfg.max_candidates * 2, reject, points, bg.fill):
             if not _shape_ok(comp, cfg.min_area_px, cfg.max_size_px, cfg.max_elongation, image.shape,
                              cfg.border_px):
                 continue
@@ -765,7 +731,7 @@ class SkyDetector:
             if not _in_frame(comp, image, bg.mean, rf, cfg.frame_fraction):
                 continue
             u, v = comp.peak_u, comp.peak_v
-            det = _measure(comp, r, rf, bg.pixel_sigma(u, v), abs(comp.peak_z))
+            det = _measure(comp, r, rf, bg.pixel_sigma(u, v), abs(comp.peak_z), bg.fill)
             if det is None or det.size_px > cfg.max_size_px:
                 continue
             out.append(det)

@@ -13,6 +13,8 @@ columns (non-decreasing); ``mask`` is a uint8 0/1 image, or a 0 x 0 array for no
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
@@ -207,17 +209,21 @@ def significance(r: F32, small: F32, y_first: NDArray[np.int64], wy: F32,
                  x_first: NDArray[np.int64], wx: F32, mask: NDArray[np.uint8],
                  inv_var: F32, cell_row: NDArray[np.int64], cell_col: NDArray[np.int64],
                  cell_col_first: NDArray[np.int64], threshold2: float, clip2: float, rf: F32, z2: F32,
-                 cand: NDArray[np.uint8], points: NDArray[np.int32], n_before: int, cell_sum: F32) -> int:
+                 cand: NDArray[np.uint8], points: NDArray[np.int32], point_z2: F32, n_before: int,
+                 cell_sum: F32, write_maps: bool) -> int:
     """The flattened residual's significance, in one pass.
 
-    r (the residual, :func:`residual`) -= ``small`` (its smooth part per block)
-    resampled to the pixels, in place; rf = the 3x3 binomial of r (border
-    replicated); z2 = rf^2 * inv_var of the pixel's cell; cand = 255 where z2 exceeds
-    threshold2 (and the mask is set), else 0, and those pixels' (u, v) in points (as
-    many as fit); cell_sum (zeroed here) = the sum over each cell of min(z2, clip2)
-    (times the mask). Returns the number of candidate pixels (possibly more than
-    points holds). ``cand`` must hold the last call's result, whose count was
-    ``n_before``: only those pixels are cleared (all of it when they did not fit)."""
+    The flattened residual: r (the residual, :func:`residual`) less ``small`` (its
+    smooth part per block) resampled to the pixels; rf = its 3x3 binomial (border
+    replicated); z2 = rf^2 * inv_var of the pixel's cell. ``write_maps``: r is
+    flattened in place and rf and z2 written; else they are left as they are (the
+    few pixels needed come from :func:`maps_window`), which spares three frame-sized
+    writes. Always: cand = 255 where z2 exceeds threshold2 (and the mask is set),
+    else 0, and those pixels' (u, v) in points and their z2 in point_z2 (as many as
+    fit); cell_sum (zeroed here) = the sum over each cell of min(z2, clip2) (times
+    the mask). Returns the number of candidate pixels (possibly more than points
+    holds). ``cand`` must hold the last call's result, whose count was ``n_before``:
+    only those pixels are cleared (all of it when they did not fit)."""
     rows, cols = r.shape
     has_mask = mask.shape[0] > 0
     capacity = points.shape[0]
@@ -233,18 +239,24 @@ def significance(r: F32, small: F32, y_first: NDArray[np.int64], wy: F32,
     clipped = np.zeros(cols, np.float32)  # the cell row's column sums so far
     inv_of = -1
     n = 0
+    ring = np.empty((3, cols), np.float32)  # the flat rows k-1, k, k+1 when r stays raw
+    rf_row = np.empty(cols, np.float32)
+    z2_row = np.empty(cols, np.float32)
     for i in range(rows + 1):
-        if i < rows:  # flatten row i, in place
+        if i < rows:  # flatten row i
             ri = r[i]
+            flat = ri if write_maps else ring[i % 3]
             _upsampled_row(wide, y_first, wy, i, row)
             for j in range(cols):
-                ri[j] -= row[j]
+                flat[j] = ri[j] - row[j]
         if i == 0:
             continue
         k = i - 1  # filter row k: rows k-1, k, k+1 are flat now
-        a = r[max(k - 1, 0)]
-        b = r[k]
-        c = r[min(k + 1, rows - 1)]
+        k0, k2 = max(k - 1, 0), min(k + 1, rows - 1)
+        if write_maps:
+            a, b, c = r[k0], r[k], r[k2]
+        else:
+            a, b, c = ring[k0 % 3], ring[k % 3], ring[k2 % 3]
         for j in range(cols):
             vert[j + 1] = q * a[j] + h * b[j] + q * c[j]
         vert[0] = vert[1]
@@ -254,7 +266,7 @@ def significance(r: F32, small: F32, y_first: NDArray[np.int64], wy: F32,
             inv_of = ci
             for j in range(cols):
                 inv_row[j] = inv_var[ci, cell_col[j]]
-        rk, zk = rf[k], z2[k]
+        rk, zk = (rf[k], z2[k]) if write_maps else (rf_row, z2_row)
         for j in range(cols):
             f = q * vert[j] + h * vert[j + 1] + q * vert[j + 2]
             rk[j] = f
@@ -278,11 +290,56 @@ def significance(r: F32, small: F32, y_first: NDArray[np.int64], wy: F32,
                     if n < capacity:
                         points[n, 0] = j
                         points[n, 1] = k
+                        point_z2[n] = zk[j]
                     n += 1
         if k == rows - 1 or cell_row[k + 1] != ci:  # the cell row is complete
             _add_blocks(clipped, cell_col_first, cell_sum[ci])
             clipped[:] = 0.0
     return n
+
+
+@njit(cache=True, nogil=True)
+def maps_window(r: F32, small: F32, y_first: NDArray[np.int64], wy: F32, x_first: NDArray[np.int64], wx: F32,
+                inv_var: F32, cell_row: NDArray[np.int64], cell_col: NDArray[np.int64],
+                c0: int, r0: int, c1: int, r1: int, r_out: F32, rf_out: F32, z2_out: F32) -> None:
+    """The maps :func:`significance` writes with ``write_maps``, over the pixels
+    [r0:r1, c0:c1] only (r the raw residual; the same arithmetic, so the same values),
+    into the same pixels of r_out, rf_out and z2_out."""
+    rows, cols = r.shape
+    sr, sc = small.shape
+    c0, r0, c1, r1 = max(c0, 0), max(r0, 0), min(c1, cols), min(r1, rows)
+    if c1 <= c0 or r1 <= r0:
+        return
+    e0, e1 = max(r0 - 1, 0), min(r1 + 1, rows)  # the rows and columns the filter reaches
+    f0, f1 = max(c0 - 1, 0), min(c1 + 1, cols)
+    seg = np.empty(f1 - f0, np.int64)  # each column's pair of small samples
+    for j in range(f0, f1):
+        seg[j - f0] = np.searchsorted(x_first, j, side="right") - 1
+    flat = np.empty((e1 - e0, f1 - f0), np.float32)
+    for i in range(e0, e1):
+        y0 = np.searchsorted(y_first, i, side="right") - 1
+        y1 = min(y0 + 1, sr - 1)
+        w = wy[i]
+        for j in range(f0, f1):
+            c = seg[j - f0]
+            lo_a, lo_b = small[y0, c], small[y1, c]
+            d_a = small[y0, c + 1] - lo_a if c + 1 < sc else np.float32(0.0)
+            d_b = small[y1, c + 1] - lo_b if c + 1 < sc else np.float32(0.0)
+            a = lo_a + wx[j] * d_a
+            b = lo_b + wx[j] * d_b
+            flat[i - e0, j - f0] = r[i, j] - (a + w * (b - a))
+    q, h = np.float32(0.25), np.float32(0.5)
+    vert = np.empty(f1 - f0, np.float32)
+    for k in range(r0, r1):
+        ka, kc = max(k - 1, 0) - e0, min(k + 1, rows - 1) - e0
+        for j in range(f1 - f0):
+            vert[j] = q * flat[ka, j] + h * flat[k - e0, j] + q * flat[kc, j]
+        for j in range(c0, c1):
+            jl, jr = max(j - 1, 0) - f0, min(j + 1, cols - 1) - f0
+            f = q * vert[jl] + h * vert[j - f0] + q * vert[jr]
+            r_out[k, j] = flat[k - e0, j - f0]
+            rf_out[k, j] = f
+            z2_out[k, j] = f * f * inv_var[cell_row[k], cell_col[j]]
 
 
 @njit(cache=True, nogil=True)
@@ -420,3 +477,79 @@ def drift_step_sums(warped: F32, cur: F32, w: F32, j1: F32, j2: F32) -> tuple[fl
                 s1 += j1[i, j] * e
                 s2 += j2[i, j] * e
     return s1, s2
+
+
+# ---------------------------------------------------------------------- measurement
+@njit(cache=True, nogil=True)
+def windowed_centroid(win: NDArray[np.float64], x0: int, y0: int, pu: int, pv: int, half: int,
+                      sw: float) -> tuple[bool, float, float, float, float, float, float]:
+    """The Gaussian-windowed centroid of ``win`` (a blob's residual, sign made positive;
+    its pixel [0, 0] at x0, y0), iterated from the peak pixel (pu, pv) (at most 10
+    times, until it moves less than 2e-3 px; it fails when the weights' sum is not
+    positive or the centroid leaves the window by ``half`` - 1 px from the peak).
+    Returns (ok, cu, cv, den_u, den_v, num_u, num_v): the linearised per-axis variance
+    of the centroid is num / den^2 times the per-pixel noise variance."""
+    rows, cols = win.shape
+    inv2 = 1.0 / (2.0 * sw * sw)
+    gx = np.empty(cols)
+    gy = np.empty(rows)
+    cu, cv = float(pu), float(pv)
+    ok = False
+    for _ in range(10):
+        for j in range(cols):
+            d = x0 + j - cu
+            gx[j] = math.exp(-d * d * inv2)
+        for i in range(rows):
+            d = y0 + i - cv
+            gy[i] = math.exp(-d * d * inv2)
+        s = 0.0
+        su = 0.0
+        sv = 0.0
+        for i in range(rows):
+            for j in range(cols):
+                wgt = gy[i] * win[i, j] * gx[j]
+                s += wgt
+                su += wgt * (x0 + j)
+                sv += wgt * (y0 + i)
+        if s <= 0.0:
+            break
+        nu, nv = su / s, sv / s
+        if abs(nu - pu) > half - 1 or abs(nv - pv) > half - 1:
+            break
+        ok = True
+        done = abs(nu - cu) < 2e-3 and abs(nv - cv) < 2e-3
+        cu, cv = nu, nv
+        if done:
+            break
+    if not ok:
+        return False, float(pu), float(pv), 0.0, 0.0, 0.0, 0.0
+    # the centroid solves sum w (x - c) I = 0: var = s_pix^2 sum w^2 (x - c)^2 / (sum I w (1 - (x - c)^2 / sw^2))^2
+    for j in range(cols):
+        d = x0 + j - cu
+        gx[j] = math.exp(-d * d * inv2)
+    for i in range(rows):
+        d = y0 + i - cv
+        gy[i] = math.exp(-d * d * inv2)
+    sw2 = sw * sw
+    den_u = 0.0
+    den_v = 0.0
+    for i in range(rows):
+        dy = y0 + i - cv
+        for j in range(cols):
+            dx = x0 + j - cu
+            v = win[i, j] * gx[j] * gy[i]
+            den_u += v * (1.0 - dx * dx / sw2)
+            den_v += v * (1.0 - dy * dy / sw2)
+    sx2 = 0.0
+    wx2 = 0.0
+    for j in range(cols):
+        dx = x0 + j - cu
+        sx2 += gx[j] * gx[j]
+        wx2 += gx[j] * gx[j] * dx * dx
+    sy2 = 0.0
+    wy2 = 0.0
+    for i in range(rows):
+        dy = y0 + i - cv
+        sy2 += gy[i] * gy[i]
+        wy2 += gy[i] * gy[i] * dy * dy
+    return True, cu, cv, den_u, den_v, wx2 * sy2, wy2 * sx2

@@ -74,15 +74,17 @@ def test_upsampling_matches_opencvs_bilinear_resize(rows, cols, sr, sc):
 
 
 def _significance(image, mean, kappa, small, mask, inv_var, cell_row, cell_col, threshold2, cand, points,
-                  n_before, r, rf, z2, cell_sum):
+                  n_before, r, rf, z2, cell_sum, write_maps=True, point_z2=None):
     """The background's two passes: the residual, then its significance."""
     rows, cols = mean.shape
     sr, sc = small.shape
     row_of, _, col_first, _ = _blocks(rows, cols, sr, sc)
     K.residual(image, mean, kappa, mask, row_of, col_first, r, np.zeros_like(small))
+    if point_z2 is None:
+        point_z2 = np.empty(len(points), np.float32)
     return K.significance(r, small, *K.linear_taps(rows, sr), *K.linear_taps(cols, sc), mask,
                           inv_var, cell_row, cell_col, K.first_pixels(cell_col, inv_var.shape[1]), threshold2, 9.0,
-                          rf, z2, cand, points, n_before, cell_sum)
+                          rf, z2, cand, points, point_z2, n_before, cell_sum, write_maps)
 
 
 @pytest.mark.parametrize("rows, cols, cell", [(96, 128, 4), (61, 83, 4)])
@@ -136,6 +138,50 @@ def test_significance_pass_equals_the_opencv_chain(rows, cols, cell, kappa, mask
     _significance(flat_sky, flat_sky.astype(np.float32), 0.0, np.zeros_like(small), m, inv_var, cell_row, cell_col,
                   9.0, cand, few, n2, r, rf, z2, cell_sum)
     assert not cand.any()
+
+
+@pytest.mark.parametrize("kappa, masked", [(0.0, False), (0.3, True)])
+def test_the_maps_made_in_windows_are_the_whole_frames_maps(kappa, masked):
+    """The search pass writes no maps; windows of them made afterwards hold the very
+    values the whole-frame pass writes, at the frame's edges too; so do the listed
+    candidates' z2, and the candidates and cell sums are the same."""
+    rows, cols, cell = 96, 130, 4
+    rng = np.random.default_rng(11)
+    image, mean, mask = _frame(rows, cols, seed=4)
+    image[40:42, 50:52] = 30
+    bh, bw = rows // 6, cols // 6
+    small = rng.normal(0.0, 0.5, (bh, bw)).astype(np.float32)
+    ch, cw = rows // cell, -(-cols // cell)
+    cell_row, cell_col = K.block_map(rows, ch), K.block_map(cols, cw)
+    inv_var = (1.0 / rng.uniform(0.5, 2.0, (ch, cw))).astype(np.float32)
+    m = mask if masked else NO_MASK
+    whole = [np.empty((rows, cols), np.float32) for _ in range(3)]
+    cand_w, cand_s = np.zeros((rows, cols), np.uint8), np.zeros((rows, cols), np.uint8)
+    pts_w, pts_s = np.empty((500, 2), np.int32), np.empty((500, 2), np.int32)
+    pz_s = np.empty(500, np.float32)
+    sums_w, sums_s = np.empty((ch, cw), np.float32), np.empty((ch, cw), np.float32)
+    n_w = _significance(image, mean, kappa, small, m, inv_var, cell_row, cell_col, 4.0, cand_w, pts_w, 0,
+                        *whole, sums_w)
+    raw = np.empty((rows, cols), np.float32)
+    untouched = [np.full((rows, cols), -7.0, np.float32) for _ in range(2)]
+    n_s = _significance(image, mean, kappa, small, m, inv_var, cell_row, cell_col, 4.0, cand_s, pts_s, 0,
+                        raw, *untouched, sums_s, write_maps=False, point_z2=pz_s)
+    assert all((u == -7.0).all() for u in untouched)
+    assert n_s == n_w > 3
+    assert np.array_equal(cand_s, cand_w) and np.array_equal(pts_s[:n_s], pts_w[:n_w])
+    assert np.array_equal(sums_s, sums_w)
+    assert np.array_equal(pz_s[:n_s], whole[2][pts_w[:n_w, 1], pts_w[:n_w, 0]])
+    made = [np.full((rows, cols), np.nan, np.float32) for _ in range(3)]
+    windows = [(0, 0, 9, 7), (cols - 5, rows - 8, cols + 3, rows), (44, 35, 60, 47), (-4, 20, 3, 30)]
+    for c0, r0, c1, r1 in windows:
+        K.maps_window(raw, small, *K.linear_taps(rows, bh), *K.linear_taps(cols, bw), inv_var, cell_row, cell_col,
+                      c0, r0, c1, r1, *made)
+    for c0, r0, c1, r1 in windows:
+        sl = np.s_[max(r0, 0):min(r1, rows), max(c0, 0):min(c1, cols)]
+        for got, want in zip(made, whole):
+            assert np.array_equal(got[sl], want[sl])
+    outside = np.isnan(made[0])
+    assert outside.sum() > rows * cols * 0.8  # nothing else was written
 
 
 def test_redo_cells_fills_the_boxes_pixels_once_where_boxes_overlap():
