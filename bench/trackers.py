@@ -15,7 +15,9 @@ within the box size; a frame without a box fails) over the frames after the firs
 centre error over the frames with a box, and the median update time (ms/frame, OpenCV on
 one thread). Then the means, and our ratios to CSRT. Last, the timing target of the
 station loop: detect + track per 1280 x 960 frame on one core, our tracker alone and with
-``SkyDetector.update`` on the same frame.
+``SkyDetector.update`` on the same frame, given the frames and homographies only and
+also the horizon line and sky mask a station gives it (the background then follows
+the clouds' drift).
 
 Run: ``python bench/trackers.py [--clips DIR] [--max-frames N] [--sim N]``.
 """
@@ -30,8 +32,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ols_app.engine.vision.clouddrift import horizon_line
 from ols_app.engine.vision.detection import SkyDetector
 from ols_app.engine.vision.labels import Box, evaluate, read_labels
+from ols_app.engine.vision.skymask import horizon_mask
 from ols_app.engine.vision.tracker import LongTermTracker
 from ols_app.sim.sequences import make_sequence
 
@@ -131,24 +135,30 @@ def run(name: str, ds: Dataset) -> Outcome:
     return Outcome(ev.success_rate, ev.mean_centre_error, 1e3 * float(np.median(times)), ev.lost_frames)
 
 
-def loop_timing(n: int, clock=time.perf_counter) -> tuple[float, float, float]:
+def loop_timing(n: int, clock=time.perf_counter, station: bool = False, repeats: int = 3) -> tuple[float, float, float]:
     """Median ms per 1280 x 960 frame: our tracker, SkyDetector.update, and both (same frames).
     ``clock``: wall-clock by default; ``time.thread_time`` gives CPU time, which a shared
-    machine disturbs less."""
+    machine disturbs less. ``station``: the detector also gets the horizon line and the
+    sky mask, as a station's worker gives them (its background then follows the clouds'
+    drift). The frames after the detector's warm-up, over ``repeats`` runs."""
     seq = make_sequence(n_frames=n, target_px=3.0, cnr=5.0, pan_rate_px=2.0, seed=1)
-    tracker, detector = LongTermTracker(), SkyDetector()
-    u, v = seq.centres[0]
-    tracker.init(seq.frames[0], (u - 6.0, v - 6.0, 12.0, 12.0))
-    detector.update(seq.frames[0])
+    horizons = [horizon_line(seq.camera, p) if station else None for p in seq.poses]
+    masks = [horizon_mask(seq.camera, p, seq.frames[0].shape, 0.0) if station else None for p in seq.poses]
     t_trk, t_det = [], []
-    for k in range(1, n):
-        t0 = clock()
-        detector.update(seq.frames[k], seq.homographies[k])
-        t1 = clock()
-        tracker.update(seq.frames[k], seq.homographies[k])
-        t2 = clock()
-        t_det.append(t1 - t0)
-        t_trk.append(t2 - t1)
+    for _ in range(repeats):
+        tracker, detector = LongTermTracker(), SkyDetector()
+        u, v = seq.centres[0]
+        tracker.init(seq.frames[0], (u - 6.0, v - 6.0, 12.0, 12.0))
+        detector.update(seq.frames[0], mask=masks[0], horizon=horizons[0])
+        for k in range(1, n):
+            t0 = clock()
+            detector.update(seq.frames[k], seq.homographies[k], mask=masks[k], horizon=horizons[k])
+            t1 = clock()
+            tracker.update(seq.frames[k], seq.homographies[k])
+            t2 = clock()
+            if k > detector.config.min_age_frames + 2:
+                t_det.append(t1 - t0)
+                t_trk.append(t2 - t1)
     both = np.array(t_det) + np.array(t_trk)
     return 1e3 * float(np.median(t_trk)), 1e3 * float(np.median(t_det)), 1e3 * float(np.median(both))
 
@@ -221,12 +231,14 @@ def main() -> None:
         print(f"  vs {t:10s}: success {succ['ours'] - succ[t]:+.3f}, time x{ms['ours'] / ms[t]:.3f}")
 
     print()
-    for label, clock in (("wall", time.perf_counter), ("CPU", time.thread_time)):
-        trk, det, both = loop_timing(args.sim, clock)
-        print(f"1280x960 frame, one core (median, {label}): tracker {trk:.2f} ms, SkyDetector.update {det:.2f} ms, "
-              f"detect+track {both:.2f} ms; target <= {TIME_TARGET_MS:g} ms: "
-              f"tracker {'met' if trk <= TIME_TARGET_MS else 'NOT met'}, "
-              f"detect+track {'met' if both <= TIME_TARGET_MS else 'NOT met'}")
+    for station in (False, True):
+        for label, clock in (("wall", time.perf_counter), ("CPU", time.thread_time)):
+            trk, det, both = loop_timing(args.sim, clock, station)
+            what = "with the horizon line and sky mask, as a station" if station else "frames and homographies only"
+            print(f"1280x960 frame panning 2 px/frame, one core, {what} (median, {label}): tracker {trk:.2f} ms, "
+                  f"SkyDetector.update {det:.2f} ms, detect+track {both:.2f} ms; target <= {TIME_TARGET_MS:g} ms: "
+                  f"tracker {'met' if trk <= TIME_TARGET_MS else 'NOT met'}, "
+                  f"detect+track {'met' if both <= TIME_TARGET_MS else 'NOT met'}")
     cap = f", clips capped at {args.max_frames} frames" if args.max_frames else ""
     print(f"bench time {time.perf_counter() - start:.0f} s{cap}")
 

@@ -237,7 +237,6 @@ class SkyBackground:
         # candidates' pixel ranges in each: the model starts from their per-pixel median
         self._warm: list[tuple[NDArray[Any], NDArray[np.float64] | None, list[PixelRange]]] = []
         self._mask_u8: NDArray[np.uint8] | None = None  # 1 on the sky, when given
-        self._mask_seen: NDArray[np.uint8] | None = None  # the mask _sky_cells was made from
         self._sky_cells: NDArray[np.float32] | None = None  # fraction of sky per cell
         # per frame: the mean's texture round the blocks asked about (textured())
         self._texture: dict[Any, Any] | None = None
@@ -469,11 +468,10 @@ class SkyBackground:
         assert self.shape is not None
         m = mask.view(np.uint8)
         self._mask_u8 = m
-        if self._sky_cells is not None and self._mask_seen is not None and np.array_equal(m, self._mask_seen):
-            return  # the same mask as the last frame's (a station's changes when the view turns)
-        ch, cw = self.cells
-        self._sky_cells = cv2.resize(m.astype(np.float32), (cw, ch), interpolation=cv2.INTER_AREA)
-        self._mask_seen = m.copy()
+        if self._sky_cells is None:
+            self._sky_cells = np.empty(self.cells, np.float32)
+        # (one pass over the mask: cheaper than comparing it with the last frame's)
+        kernels.block_means(m, self._row_cell, self._cell_c0, self._cell_count, self._sky_cells)
 
     def significance(self, image: NDArray[Any], k_sigma: float | None = None) -> tuple[F32, F32, F32]:
         """(residual, filtered residual, squared significance) of the frame (H, W float32

@@ -589,8 +589,6 @@ class SkyDetector:
         self._drift: NDArray[np.float64] | None = None  # the cloud layer's motion this frame
         self._tracks: list[_Track] = []
         self._candidates: list[Detection] = []
-        self._mask_seen: NDArray[np.bool_] | None = None  # the mask _mask_eroded was made from
-        self._mask_eroded: NDArray[np.uint8] | None = None
         self.frames = 0
 
     @property
@@ -740,23 +738,14 @@ class SkyDetector:
         return out
 
     def _in_mask(self, dets: list[Detection], mask: NDArray[np.bool_]) -> list[Detection]:
+        """The detections whose pixel, and every pixel within mask_margin_px of it inside
+        the image, are on the mask."""
         m = self.config.mask_margin_px
-        if not dets:
-            return dets
-        if m > 0:
-            # the eroded mask is kept while the mask stays the same (it changes when the view turns)
-            if self._mask_seen is None or not np.array_equal(mask, self._mask_seen):
-                self._mask_eroded = cv2.erode(mask.view(np.uint8), np.ones((2 * m + 1, 2 * m + 1), np.uint8),
-                                              borderType=cv2.BORDER_CONSTANT, borderValue=1)
-                self._mask_seen = mask.copy()
-            mask_u8 = self._mask_eroded
-        else:
-            mask_u8 = mask.view(np.uint8)
         rows, cols = mask.shape
         keep = []
         for d in dets:
             iu, iv = int(np.clip(round(d.u), 0, cols - 1)), int(np.clip(round(d.v), 0, rows - 1))
-            if mask_u8[iv, iu]:
+            if mask[max(iv - m, 0):iv + m + 1, max(iu - m, 0):iu + m + 1].all():
                 keep.append(d)
         return keep
 
