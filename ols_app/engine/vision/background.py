@@ -142,44 +142,7 @@ def spatial_maps(f: F32, floor_var: float) -> tuple[F32, F32, F32, F32]:
     the background (its plane, extended to the pixel) and the deviation, so an edge (the
     horizon, a cloud) on one side does not hide a blob on the other. The smallest of four
     variances is low by about 8 % for plain noise; it is corrected."""
-    ff = matched_filter(f)
-    q, o = _QUAD, _QUAD_OFFSET
-    n = float(q * q)
-    half = q // 2
-    ramp = np.arange(-half, half + 1, dtype=np.float32)
-    ones = np.ones(q, np.float32)
-    sxx = float(q * np.sum(ramp * ramp))  # sum of dx^2 over a box (= sum of dy^2)
-    m = cv2.blur(ff, (q, q), borderType=cv2.BORDER_REFLECT)
-    m2 = cv2.blur(ff * ff, (q, q), borderType=cv2.BORDER_REFLECT)
-    # correlation with dx and dy over the box: the plane's slopes times sxx
-    gx = cv2.sepFilter2D(ff, cv2.CV_32F, ramp, ones, borderType=cv2.BORDER_REFLECT)
-    gy = cv2.sepFilter2D(ff, cv2.CV_32F, ones, ramp, borderType=cv2.BORDER_REFLECT)
-    bx, by = gx / np.float32(sxx), gy / np.float32(sxx)
-    var = (m2 - m * m) - (bx * gx + by * gy) / np.float32(n)
-    var *= np.float32(n / (n - 3.0))
-    h, w = f.shape
-    pad = o
-    planes = [cv2.copyMakeBorder(a_, pad, pad, pad, pad, cv2.BORDER_REFLECT) for a_ in (var, m, bx, by)]
-    # the quietest box gives the background, all four the deviation (one quiet patch
-    # inside textured clouds does not make the clouds quiet)
-    v1 = vsum = best_m = None
-    for dy in (-o, o):
-        for dx in (-o, o):
-            vv, mm, xx, yy = (a_[pad + dy:pad + dy + h, pad + dx:pad + dx + w] for a_ in planes)
-            # the box's plane at the pixel, dx, dy px from the box's centre
-            pm = cv2.scaleAdd(yy, float(-dy), cv2.scaleAdd(xx, float(-dx), mm))
-            if v1 is None:
-                v1, vsum, best_m = vv.copy(), vv.copy(), pm
-                continue
-            lower = cv2.compare(vv, v1, cv2.CMP_LT)
-            cv2.copyTo(pm, lower, best_m)
-            cv2.min(vv, v1, dst=v1)
-            cv2.add(vsum, vv, dst=vsum)
-    assert vsum is not None and best_m is not None
-    var = np.maximum(vsum * np.float32(_SPATIAL_VAR_GAIN / 4.0), np.float32(floor_var))
-    rf = ff - best_m
-    r = f - best_m
-    return r, rf, rf * rf / var, var
+    return kernels.spatial_maps(f, matched_filter(f), _QUAD, _QUAD_OFFSET, floor_var, _SPATIAL_VAR_GAIN)
 
 
 def _positive(name: str, value: Any, integer: bool = False, allow_zero: bool = False) -> float:
@@ -305,9 +268,8 @@ class SkyBackground:
                 stack[i] = cv2.warpPerspective(f, t, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
                 seen -= 1.0 - cv2.warpPerspective(ones, t, (w, h), flags=cv2.INTER_NEAREST,
                                                   borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        stack.sort(axis=0)
-        lo, hi = stack[(n - 1) // 2].astype(np.float32), stack[n // 2].astype(np.float32)
-        self.mean = (lo + hi) * np.float32(0.5)
+        self.mean = np.empty((h, w), np.float32)
+        kernels.median_of_frames(stack, self.mean)
         self._mean_noise2 = math.pi / 2.0 / n  # a median's
         del stack
         age = cv2.resize(seen, (cw, ch), interpolation=cv2.INTER_AREA)
@@ -354,7 +316,9 @@ class SkyBackground:
                 per_frame.append(m)
             # the median over the frames: a target passing through a cell in fewer than
             # half of them does not count
-            base = np.maximum(np.median(np.stack(per_frame), axis=0) * np.float32(scale), self._floor)
+            med = np.empty((ch, cw), np.float32)
+            kernels.median_of_frames(np.stack(per_frame).astype(np.float32, copy=False), med)
+            base = np.maximum(med * np.float32(scale), self._floor)
         # a slow target present in every warm-up frame raises its few cells only: no cell
         # starts above twice the median of the 5 x 5 cells round it (clouds raise
         # whole areas and keep theirs)

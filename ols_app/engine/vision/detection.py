@@ -273,24 +273,10 @@ def _component(labels: NDArray[np.int32], zsub: F32, rf: F32, i: int, cx: int, c
                area: int, x0: int, y0: int) -> _Component:
     """Component i of ``labels`` (a group's box at x0, y0 of the frame; its box cx, cy,
     cw, chh within the group's): peak, signed peak significance, elongation."""
-    lab = labels[cy:cy + chh, cx:cx + cw] == i
-    zz = np.where(lab, zsub[cy:cy + chh, cx:cx + cw], -1.0)
-    k = int(np.argmax(zz))
-    pv, pu = divmod(k, cw)
-    pu, pv = pu + cx + x0, pv + cy + y0
+    pu, pv, zpeak, elong = kernels.component_peak(labels, zsub, i, cx, cy, cw, chh, area)
+    pu, pv = pu + x0, pv + y0
     sign = 1.0 if rf[pv, pu] >= 0.0 else -1.0
-    elong = 1.0
-    if area >= 5:
-        yy, xx = np.nonzero(lab)
-        xx = xx - xx.mean()
-        yy = yy - yy.mean()
-        sxx, syy, sxy = float(xx @ xx) / area, float(yy @ yy) / area, float(xx @ yy) / area
-        # eigenvalues of the pixels' 2x2 covariance (a pixel adds 1/12 per axis)
-        tr, det = sxx + syy, sxx * syy - sxy * sxy
-        disc = math.sqrt(max(tr * tr / 4.0 - det, 0.0))
-        lo, hi = tr / 2.0 - disc + 1.0 / 12.0, tr / 2.0 + disc + 1.0 / 12.0
-        elong = math.sqrt(hi / lo)
-    return _Component(pu, pv, sign * math.sqrt(float(zz.flat[k])), area, cx + x0, cy + y0, cw, chh, elong)
+    return _Component(pu, pv, sign * math.sqrt(max(float(zpeak), 0.0)), area, cx + x0, cy + y0, cw, chh, elong)
 
 
 def _measure(comp: _Component, r: F32, rf: F32, sigma_pixel: float, score: float,

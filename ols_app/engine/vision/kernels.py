@@ -553,3 +553,194 @@ def windowed_centroid(win: NDArray[np.float64], x0: int, y0: int, pu: int, pv: i
         sy2 += gy[i] * gy[i]
         wy2 += gy[i] * gy[i] * dy * dy
     return True, cu, cv, den_u, den_v, wx2 * sy2, wy2 * sx2
+
+
+# ---------------------------------------------------------------------- the model's start
+@njit(cache=True, nogil=True)
+def median_of_frames(stack: NDArray, out: F32) -> None:
+    """out = the per-pixel median of the (n, rows, cols) stack (the mean of the two
+    middle values for an even n), as np.median over axis 0 gives it: the rows of the
+    n frames sorted by an odd-even transposition network (whole rows at a time)."""
+    n, rows, cols = stack.shape
+    lo_i, hi_i = (n - 1) // 2, n // 2
+    tmp = np.empty((n, cols), np.float32)
+    half = np.float32(0.5)
+    for i in range(rows):
+        for k in range(n):
+            src = stack[k, i]
+            dst = tmp[k]
+            for j in range(cols):
+                dst[j] = src[j]
+        for rnd in range(n):
+            for k in range(rnd % 2, n - 1, 2):
+                a, b = tmp[k], tmp[k + 1]
+                for j in range(cols):
+                    x, y = a[j], b[j]
+                    a[j] = min(x, y)
+                    b[j] = max(x, y)
+        lo, hi = tmp[lo_i], tmp[hi_i]
+        o = out[i]
+        for j in range(cols):
+            o[j] = (lo[j] + hi[j]) * half
+
+
+# ---------------------------------------------------------------------- components
+@njit(cache=True, nogil=True)
+def component_peak(labels: NDArray[np.int32], zsub: F32, i: int, cx: int, cy: int, cw: int, chh: int,
+                   area: int) -> tuple[int, int, float, float]:
+    """Component i of ``labels`` within its box (cx, cy, cw, chh): the (column, row) of
+    its largest zsub (the first in row order when tied), that value, and its elongation:
+    the square root of the ratio of the eigenvalues of its pixels' 2 x 2 covariance
+    (a pixel adds 1/12 per axis); 1 below 5 pixels."""
+    best = -1.0
+    bu, bv = cx, cy
+    n = 0
+    su = 0.0
+    sv = 0.0
+    for y in range(cy, cy + chh):
+        for x in range(cx, cx + cw):
+            if labels[y, x] == i:
+                z = zsub[y, x]
+                if z > best:
+                    best, bu, bv = z, x, y
+                n += 1
+                su += x
+                sv += y
+    elong = 1.0
+    if area >= 5 and n > 0:
+        mu, mv = su / n, sv / n
+        sxx = syy = sxy = 0.0
+        for y in range(cy, cy + chh):
+            for x in range(cx, cx + cw):
+                if labels[y, x] == i:
+                    dx, dy = x - mu, y - mv
+                    sxx += dx * dx
+                    syy += dy * dy
+                    sxy += dx * dy
+        sxx, syy, sxy = sxx / area, syy / area, sxy / area
+        tr, det = sxx + syy, sxx * syy - sxy * sxy
+        disc = math.sqrt(max(tr * tr / 4.0 - det, 0.0))
+        lo, hi = tr / 2.0 - disc + 1.0 / 12.0, tr / 2.0 + disc + 1.0 / 12.0
+        elong = math.sqrt(hi / lo)
+    return bu, bv, best, elong
+
+
+# ---------------------------------------------------------------------- spatial detector
+@njit(cache=True, nogil=True)
+def _reflect(p: int, n: int) -> int:
+    # OpenCV's BORDER_REFLECT (... b a | a b c ... y z | z y ...), any overshoot
+    period = 2 * n
+    p %= period
+    return p if p < n else period - 1 - p
+
+
+@njit(cache=True, nogil=True)
+def spatial_maps(f: F32, ff: F32, box: int, offset: int, floor_var: float, var_gain: float
+                 ) -> tuple[F32, F32, F32, F32]:
+    """The spatial detector's maps (:func:`~ols_app.engine.vision.background.spatial_maps`):
+    f the frame, ff its 3x3 binomial; in each box x box window (borders reflected) a
+    plane fitted to ff, the window's variance about it; per pixel the four windows
+    centred ``offset`` px off it diagonally, the quietest one's plane extended to the
+    pixel as the background, the four variances' mean times var_gain (at least
+    floor_var) as the deviation. Returns (r, rf, z2, var): f and ff less the background,
+    rf^2 / var, var."""
+    rows, cols = f.shape
+    half = box // 2
+    n = float(box * box)
+    sxx = 0.0
+    for d in range(-half, half + 1):
+        sxx += d * d
+    sxx *= box
+    inv_n = 1.0 / n
+    inv_sxx = 1.0 / sxx
+    corr = n / (n - 3.0)
+    var = np.empty((rows, cols), np.float32)
+    mean = np.empty((rows, cols), np.float32)
+    bx = np.empty((rows, cols), np.float32)
+    by = np.empty((rows, cols), np.float32)
+    # the window's column sums, with reflected ends (float64: the variance is a small
+    # difference of large sums)
+    vs = np.empty(cols + 2 * half)
+    vs2 = np.empty(cols + 2 * half)
+    vgy = np.empty(cols + 2 * half)
+    cidx = np.empty(cols + 2 * half, np.int64)
+    for j in range(cols + 2 * half):
+        cidx[j] = _reflect(j - half, cols)
+    # running sums down the rows and along each row (a window's sums from the last
+    # one's: what enters less what leaves; the ramp-weighted sums shift by the plain one)
+    width = cols + 2 * half
+    for j in range(width):
+        vs[j] = vs2[j] = vgy[j] = 0.0
+    for dy in range(-half, half + 1):
+        row = ff[_reflect(dy, rows)]
+        for j in range(width):
+            v = float(row[cidx[j]])
+            vs[j] += v
+            vs2[j] += v * v
+            vgy[j] += dy * v
+    for y in range(rows):
+        if y > 0:
+            out_row = ff[_reflect(y - 1 - half, rows)]
+            in_row = ff[_reflect(y + half, rows)]
+            for j in range(width):
+                a, b = float(out_row[cidx[j]]), float(in_row[cidx[j]])
+                vs[j] += b - a
+                vs2[j] += b * b - a * a
+                # sum (k - y) v_k over the window: the old one's with every weight one
+                # less (less the new plain sum), the leaving row's and the entering one's
+                vgy[j] += half * a + (half + 1) * b - vs[j]
+        s_ = 0.0
+        s2 = 0.0
+        gx = 0.0
+        gy = 0.0
+        for k in range(2 * half + 1):
+            s_ += vs[k]
+            s2 += vs2[k]
+            gx += (k - half) * vs[k]
+            gy += vgy[k]
+        for x in range(cols):
+            if x > 0:
+                a, b = vs[x - 1], vs[x + 2 * half]
+                s_ += b - a
+                s2 += vs2[x + 2 * half] - vs2[x - 1]
+                gy += vgy[x + 2 * half] - vgy[x - 1]
+                gx += half * a + (half + 1) * b - s_
+            m = s_ * inv_n
+            b_x, b_y = gx * inv_sxx, gy * inv_sxx
+            var[y, x] = ((s2 * inv_n - m * m) - (b_x * gx + b_y * gy) * inv_n) * corr
+            mean[y, x], bx[y, x], by[y, x] = m, b_x, b_y
+    r = np.empty((rows, cols), np.float32)
+    rf = np.empty((rows, cols), np.float32)
+    z2 = np.empty((rows, cols), np.float32)
+    out_var = np.empty((rows, cols), np.float32)
+    gain = np.float32(var_gain / 4.0)
+    floor = np.float32(floor_var)
+    for y in range(rows):
+        ya, yb = _reflect(y - offset, rows), _reflect(y + offset, rows)
+        for x in range(cols):
+            xa, xb = _reflect(x - offset, cols), _reflect(x + offset, cols)
+            v1 = np.float32(0.0)
+            vsum = np.float32(0.0)
+            best = np.float32(0.0)
+            first = True
+            for q in range(4):  # (dy, dx): (-o, -o), (-o, o), (o, -o), (o, o)
+                yy = ya if q < 2 else yb
+                xx = xa if q % 2 == 0 else xb
+                dy = -offset if q < 2 else offset
+                dx = -offset if q % 2 == 0 else offset
+                vv = var[yy, xx]
+                pm = (mean[yy, xx] + np.float32(-dx) * bx[yy, xx]) + np.float32(-dy) * by[yy, xx]
+                if first:
+                    v1, vsum, best, first = vv, vv, pm, False
+                else:
+                    if vv < v1:
+                        best = pm
+                    v1 = min(vv, v1)
+                    vsum += vv
+            vo = max(vsum * gain, floor)
+            fr = ff[y, x] - best
+            out_var[y, x] = vo
+            rf[y, x] = fr
+            r[y, x] = f[y, x] - best
+            z2[y, x] = fr * fr / vo
+    return r, rf, z2, out_var

@@ -210,3 +210,62 @@ def test_block_means_equal_opencvs_area_resize_on_whole_blocks(dtype):
     K.block_means(image, row_of, col_first, counts, out)
     expected = cv2.resize(image.astype(np.float32), (16, 12), interpolation=cv2.INTER_AREA)
     np.testing.assert_allclose(out, expected, rtol=1e-5)
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 8, 11])
+@pytest.mark.parametrize("dtype", [np.uint8, np.float32])
+def test_median_of_frames_is_numpys_median(n, dtype):
+    rng = np.random.default_rng(n)
+    stack = rng.integers(0, 255, (n, 13, 17)).astype(dtype)
+    if dtype == np.float32:
+        stack += rng.random(stack.shape).astype(np.float32)
+    out = np.empty((13, 17), np.float32)
+    K.median_of_frames(stack, out)
+    np.testing.assert_allclose(out, np.median(stack.astype(np.float32), axis=0), rtol=1e-6)
+
+
+def _spatial_maps_opencv(f, floor_var):
+    """The spatial detector's maps step by step with OpenCV (the kernel's reference; the
+    window sums in float64, as the kernel takes them)."""
+    ff32 = cv2.sepFilter2D(f, cv2.CV_32F, BINOMIAL, BINOMIAL, borderType=cv2.BORDER_REPLICATE)
+    ff = ff32.astype(np.float64)
+    q, o = 15, 12
+    n = float(q * q)
+    ramp = np.arange(-(q // 2), q // 2 + 1, dtype=np.float64)
+    ones = np.ones(q)
+    sxx = float(q * np.sum(ramp * ramp))
+    m = cv2.blur(ff, (q, q), borderType=cv2.BORDER_REFLECT)
+    m2 = cv2.blur(ff * ff, (q, q), borderType=cv2.BORDER_REFLECT)
+    gx = cv2.sepFilter2D(ff, cv2.CV_64F, ramp, ones, borderType=cv2.BORDER_REFLECT)
+    gy = cv2.sepFilter2D(ff, cv2.CV_64F, ones, ramp, borderType=cv2.BORDER_REFLECT)
+    bx, by = gx / sxx, gy / sxx
+    var = ((m2 - m * m) - (bx * gx + by * gy) / n) * (n / (n - 3.0))
+    ff = ff32
+    h, w = f.shape
+    planes = [cv2.copyMakeBorder(a, o, o, o, o, cv2.BORDER_REFLECT) for a in (var, m, bx, by)]
+    v1 = vsum = best = None
+    for dy in (-o, o):
+        for dx in (-o, o):
+            vv, mm, xx, yy = (a[o + dy:o + dy + h, o + dx:o + dx + w] for a in planes)
+            pm = mm - dx * xx - dy * yy
+            if v1 is None:
+                v1, vsum, best = vv.copy(), vv.copy(), pm
+                continue
+            best = np.where(vv < v1, pm, best)
+            v1 = np.minimum(vv, v1)
+            vsum = vsum + vv
+    var = np.maximum(vsum * np.float32(1.54 / 4.0), np.float32(floor_var))
+    rf = ff - best
+    return f - best, rf, rf * rf / var, var
+
+
+@pytest.mark.parametrize("rows, cols", [(120, 160), (41, 37), (9, 13)])
+def test_spatial_maps_equal_the_opencv_steps(rows, cols):
+    image, _, _ = _frame(rows, cols, seed=2)
+    f = image.astype(np.float32)
+    f[rows // 2, cols // 3] -= 40.0
+    from ols_app.engine.vision.background import spatial_maps
+    got = spatial_maps(f, 1.0)
+    want = _spatial_maps_opencv(f, 1.0)
+    for g, w_ in zip(got, want):
+        np.testing.assert_allclose(g, w_, rtol=2e-3, atol=2e-3)
