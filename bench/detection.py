@@ -6,7 +6,12 @@ contrast-to-noise ratio 3, 4, 5, 7, 10 (the CNR definition is the sequences modu
 peak of the noise-free target over the per-pixel noise deviation). Targets are dark
 (daylight) in half the runs and bright (thermal) in the other half, and move at
 0.3-1.5 px/frame in random directions (``--speed``); in the panning runs the pan-tilt unit turns at
-1 or 2 px/frame and the targets move with it. Runs differ in cloud cover and pattern.
+1 or 2 px/frame and the targets move with it. Runs differ in cloud cover and pattern. The
+sky is rendered at the camera's full resolution (``SkyScene(background_scale=1.0)``): the
+simulator's cheaper half-resolution sky, enlarged bilinearly, turns cloud texture finer
+than a pixel into blobs of 2-3 px that creep while the view pans, which a camera does not
+see (on it, every false alarm of two minutes of video was one of those, all in the run
+panning at 2 px/frame; ``--half-res-sky`` renders it so).
 
 - Pd: fraction of the frames (after the first 10) in which a CONFIRMED detection lies
   within max(2, d/2 + 1.5) px of the target's true centre; given separately for frames
@@ -25,7 +30,8 @@ peak of the noise-free target over the per-pixel noise deviation). Targets are d
   frames (25 targets each) and on a sequence holding one target (as a station sees one);
   wall-clock and the process's CPU time (the machine may be shared).
 
-Run: ``python bench/detection.py [--frames 240] [--runs 6] [--speed 0.3,1.5] [--mog2]``
+Run: ``python bench/detection.py [--frames 600] [--runs 6] [--speed 0.3,1.5] [--mog2] [--half-res-sky]``
+(about 8 minutes with the defaults: two minutes of video)
 """
 from __future__ import annotations
 
@@ -170,7 +176,7 @@ def _centroids(mask: np.ndarray, max_count: int = 3000) -> np.ndarray:
 
 
 def make_run(seed: int, cover: float, pan: float, polarity: int, frames: int,
-             speeds: tuple[float, float] = (0.3, 1.5)) -> SkyScene:
+             speeds: tuple[float, float] = (0.3, 1.5), background_scale: float = 1.0) -> SkyScene:
     """25 targets on a 5 x 5 grid (size x CNR), jittered, moving at ``speeds`` px/frame."""
     rng = np.random.default_rng([seed, 0xBE7C])
     specs = []
@@ -187,7 +193,7 @@ def make_run(seed: int, cover: float, pan: float, polarity: int, frames: int,
                      ys[i] + rng.uniform(-30, 30) - vel[1] * mid)
             specs.append(TargetSpec(start, vel, size, cnr, polarity, range_m=2000.0))
     return SkyScene(specs, n_frames=frames, width=WIDTH, height=HEIGHT, cloud_cover=cover,
-                    pan_rate_px=pan, seed=seed, fps=FPS)
+                    pan_rate_px=pan, seed=seed, fps=FPS, background_scale=background_scale)
 
 
 def cloud_near(scene: SkyScene, k: int, uv: np.ndarray, radius: float = 8.0) -> bool:
@@ -233,7 +239,8 @@ def time_one_target(pan: float, frames: int = 60, drift: bool = True) -> tuple[f
     """Median wall and CPU ms per update after the warm-up, one 2 px target; the warm-up
     frames' median and the slowest (the model's start) in ms."""
     spec = TargetSpec((WIDTH * 0.4, HEIGHT * 0.4), (pan + 0.7, 0.2), 2.0, 5.0, -1)
-    scene = SkyScene([spec], n_frames=frames, width=WIDTH, height=HEIGHT, pan_rate_px=pan, seed=11, fps=FPS)
+    scene = SkyScene([spec], n_frames=frames, width=WIDTH, height=HEIGHT, pan_rate_px=pan, seed=11, fps=FPS,
+                     background_scale=1.0)
     imgs = [scene.render(k) for k in range(frames)]
     det = SkyDetector()
     wall, cpu = [], []
@@ -257,11 +264,13 @@ def table(title: str, pd: np.ndarray) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=240, help="frames per run (30 per second)")
+    parser.add_argument("--frames", type=int, default=600, help="frames per run (30 per second)")
     parser.add_argument("--runs", type=int, default=len(RUNS))
     parser.add_argument("--speed", default="0.3,1.5", help="targets' speed range, px/frame (0.1,0.3: a distant "
                         "drone crossing a wide field of view at 3-9 px/s)")
     parser.add_argument("--mog2", action="store_true", help="also run OpenCV's MOG2 on the still runs (slow)")
+    parser.add_argument("--half-res-sky", action="store_true", help="render the sky at half resolution, "
+                        "enlarged (the simulator's default for speed)")
     parser.add_argument("--no-drift", action="store_true", help="do not give the detector the horizon line "
                         "(its background then does not follow the clouds' drift)")
     args = parser.parse_args()
@@ -277,7 +286,7 @@ def main() -> None:
     times_pan: list[float] = []
     start = time.perf_counter()
     for seed, cover, pan, polarity in RUNS[:args.runs]:
-        scene = make_run(seed, cover, pan, polarity, args.frames, speeds)
+        scene = make_run(seed, cover, pan, polarity, args.frames, speeds, 0.5 if args.half_res_sky else 1.0)
         det, fd = SkyDetector(), FrameDifference()
         mg = Mog2() if (args.mog2 and pan == 0.0) else None
         prev = [np.zeros((0, 2))] * 3

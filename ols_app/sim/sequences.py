@@ -261,6 +261,10 @@ class SkyScene:
     background moves left; positive tilt raises the view: it moves down). ``tilt`` is the
     elevation of the optical axis in frame 0 (rad); ``horizon`` adds a terrain skyline
     ``horizon_px`` px above the bottom edge of frame 0 (the unit then looks lower).
+    ``background_scale``: the resolution the sky is rendered at, relative to the image
+    (the renderer's default half resolution is cheap, but its bilinear enlargement turns
+    cloud texture finer than a pixel into blobs of 2-3 px that creep as the view pans;
+    1.0 renders it at the camera's own resolution, as a camera sees it).
     """
 
     def __init__(
@@ -282,6 +286,7 @@ class SkyScene:
         noise: Noise | None = None,
         psf_sigma_px: float = 0.7,
         exposure_s: float = 0.01,
+        background_scale: float = 0.5,
     ):
         self.n_frames = _int("n_frames", n_frames, 1)
         width, height = _int("width", width, 16), _int("height", height, 16)
@@ -315,7 +320,8 @@ class SkyScene:
         self.environment = Environment(clouds=clouds_obj, horizon_azimuths=az, horizon_elevations=el,
                                        seed=self.seed)
         self.noise = Noise(seed=self.seed) if noise is None else noise
-        self.renderer = _DiscRenderer(cam, self.environment, self.noise, psf_sigma_px=psf_sigma_px)
+        self.renderer = _DiscRenderer(cam, self.environment, self.noise, psf_sigma_px=psf_sigma_px,
+                                      background_scale=background_scale)
         k = np.arange(self.n_frames)
         self.pans = k * pan_rate
         self.tilts = tilt + k * tilt_rate

@@ -120,6 +120,19 @@ def test_same_seed_same_frames_and_camera_keeps_the_field_of_view():
     assert big.field_of_view()[0] == pytest.approx(small.field_of_view()[0], rel=1e-3)
 
 
+def test_the_sky_can_be_rendered_at_the_cameras_own_resolution():
+    """Half resolution by default (cheap); 1.0 renders the background as large as the
+    image, so texture finer than two pixels is not enlarged into blobs."""
+    half = SkyScene([], n_frames=2, width=W, height=H, seed=4)
+    full = SkyScene([], n_frames=2, width=W, height=H, seed=4, background_scale=1.0)
+    assert half.renderer.background.render(np.eye(3), np.zeros(3), 0.0).shape == (H // 2, W // 2)
+    assert full.renderer.background.render(np.eye(3), np.zeros(3), 0.0).shape == (H, W)
+    a, b = half.render(1).astype(float), full.render(1).astype(float)
+    assert a.shape == b.shape == (H, W) and abs(a.mean() - b.mean()) < 2.0  # the same sky
+    with pytest.raises(ConfigError, match="background_scale"):
+        SkyScene([], n_frames=2, width=W, height=H, background_scale=2.0)
+
+
 def test_bad_input_is_refused_with_its_name():
     with pytest.raises(ConfigError, match="cnr"):
         TargetSpec((10.0, 10.0), cnr=-1.0)
