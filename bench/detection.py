@@ -19,7 +19,9 @@ panning at 2 px/frame; ``--half-res-sky`` renders it so).
   a cloud.
 - False alarms: confirmed detections farther than max(4, d) px from every target,
   counted per frame (false detections per minute) and as events (a false detection
-  with none within 4 px in the previous frame: false alarms per minute).
+  with none within 4 px in the previous frame: false alarms per minute); over these runs
+  and six more of sky without targets (``--sky-frames`` each: cloud cover 0.3-0.55,
+  still and panning at 1 and 2 px/frame), so that the rate rests on minutes of video.
 - Baseline: a fixed global threshold on the frame difference (previous frame warped by
   the known homography, both through the same 3x3 binomial filter, threshold 5 sigma
   of the difference estimated over the whole frame), with the same 3-of-4 confirmation;
@@ -30,8 +32,8 @@ panning at 2 px/frame; ``--half-res-sky`` renders it so).
   frames (25 targets each) and on a sequence holding one target (as a station sees one);
   wall-clock and the process's CPU time (the machine may be shared).
 
-Run: ``python bench/detection.py [--frames 600] [--runs 6] [--speed 0.3,1.5] [--mog2] [--half-res-sky]``
-(about 8 minutes with the defaults: two minutes of video)
+Run: ``python bench/detection.py [--frames 240] [--runs 6] [--sky-frames 450] [--speed 0.3,1.5] [--mog2]
+[--half-res-sky]`` (about 7 minutes with the defaults: 2.2 minutes of video)
 """
 from __future__ import annotations
 
@@ -57,6 +59,8 @@ TARGET = dict(size=2.0, cnr=5.0, pd=0.95, fa_per_min=1.0, ms=6.0)
 # seed, cloud cover, pan px/frame, polarity
 RUNS = [(1, 0.35, 0.0, -1), (2, 0.5, 0.0, 1), (3, 0.45, 1.0, -1), (4, 0.3, 0.0, 1), (5, 0.5, 2.0, -1),
         (6, 0.45, 0.0, -1)]
+# sky without targets, for false alarms over more minutes: seed, cloud cover, pan px/frame
+SKY_RUNS = [(7, 0.5, 2.0), (8, 0.4, 0.0), (9, 0.55, 1.0), (10, 0.3, 2.0), (11, 0.45, 0.0), (12, 0.5, 1.0)]
 
 
 @dataclass
@@ -264,7 +268,9 @@ def table(title: str, pd: np.ndarray) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--frames", type=int, default=600, help="frames per run (30 per second)")
+    parser.add_argument("--frames", type=int, default=240, help="frames per run (30 per second)")
+    parser.add_argument("--sky-frames", type=int, default=450, help="frames per run of sky without targets "
+                        "(false alarms only; 0: none)")
     parser.add_argument("--runs", type=int, default=len(RUNS))
     parser.add_argument("--speed", default="0.3,1.5", help="targets' speed range, px/frame (0.1,0.3: a distant "
                         "drone crossing a wide field of view at 3-9 px/s)")
@@ -309,9 +315,25 @@ def main() -> None:
               f"{'dark' if polarity < 0 else 'bright'} targets, {scene.n_frames} frames; "
               f"false alarms so far {ours.false_events} ({time.perf_counter() - start:.0f} s)")
 
+    sky = Tally()
+    for seed, cover, pan in SKY_RUNS if args.sky_frames > 0 else []:
+        scene = SkyScene([], n_frames=args.sky_frames, width=WIDTH, height=HEIGHT, cloud_cover=cover,
+                         pan_rate_px=pan, seed=seed, fps=FPS, background_scale=0.5 if args.half_res_sky else 1.0)
+        det = SkyDetector()
+        prev_sky = np.zeros((0, 2))
+        for k in range(scene.n_frames):
+            img = scene.render(k)
+            h = scene.homographies[k]
+            horizon = None if args.no_drift else horizon_line(scene.camera, scene.poses[k])
+            pts = np.array([[d.u, d.v] for d in det.update(img, h, horizon=horizon)]).reshape(-1, 2)
+            prev_sky = score(sky, scene, k, pts, prev_sky, h, [])
+        print(f"sky run seed {seed}: cloud cover {cover:.2f}, pan {pan:.1f} px/frame, no targets, "
+              f"{scene.n_frames} frames; false alarms so far {sky.false_events} ({time.perf_counter() - start:.0f} s)")
+
     minutes = ours.n_frames / FPS / 60.0
     print(f"\nscored {ours.n_frames} frames ({minutes:.2f} min of 1280x960 video at 30 frames/s), "
-          f"25 targets each")
+          f"25 targets each; for false alarms also {sky.n_frames} frames of sky without targets "
+          f"({sky.n_frames / FPS / 60.0:.2f} min)")
     table("Pd, SkyDetector, all frames", ours.pd())
     table("Pd, SkyDetector, target against clear sky", ours.pd(0))
     table("Pd, SkyDetector, target in front of or within 8 px of a cloud", ours.pd(1))
@@ -319,9 +341,13 @@ def main() -> None:
     if mog.n_frames:
         table("Pd, baseline MOG2 (still runs)", mog.pd())
     i, j = SIZES.index(TARGET["size"]), CNRS.index(TARGET["cnr"])
-    fa = ours.per_minute(ours.false_events)
+    both = Tally(false_dets=ours.false_dets + sky.false_dets, false_events=ours.false_events + sky.false_events,
+                 n_frames=ours.n_frames + sky.n_frames)
+    fa = both.per_minute(both.false_events)
     print(f"\nfalse alarms per minute (events / false detections): SkyDetector "
-          f"{fa:.2f} / {ours.per_minute(ours.false_dets):.2f}; baseline {base.per_minute(base.false_events):.1f}"
+          f"{fa:.2f} / {both.per_minute(both.false_dets):.2f} ({both.false_events} in "
+          f"{both.n_frames / FPS / 60.0:.2f} min; {ours.false_events} with the targets, {sky.false_events} "
+          f"on sky alone); baseline {base.per_minute(base.false_events):.1f}"
           f" / {base.per_minute(base.false_dets):.1f}"
           + (f"; MOG2 {mog.per_minute(mog.false_events):.1f} / {mog.per_minute(mog.false_dets):.1f}"
              if mog.n_frames else ""))
@@ -331,10 +357,10 @@ def main() -> None:
           f"{TARGET['cnr']:.0f} with <= {TARGET['fa_per_min']:.0f} false alarm per minute: Pd {100 * pd_t:.1f}% "
           f"(clear sky {100 * pd_clear:.1f}%), {fa:.2f} false alarms/min: "
           f"{'met' if pd_t >= TARGET['pd'] and fa <= TARGET['fa_per_min'] else 'NOT met'}")
-    fa_ratio = base.per_minute(base.false_events) / max(fa, ours.per_minute(1))
+    fa_ratio = base.per_minute(base.false_events) / max(fa, both.per_minute(1))
     print(f"baseline ratio (Pd SkyDetector / frame difference at {TARGET['size']:.0f} px, CNR "
           f"{TARGET['cnr']:.0f}): {pd_t / pd_b if pd_b > 0 else float('inf'):.2f}; false alarms "
-          f"frame difference / SkyDetector: {fa_ratio:.0f}x" + (" or more" if ours.false_events == 0 else ""))
+          f"frame difference / SkyDetector: {fa_ratio:.0f}x" + (" or more" if both.false_events == 0 else ""))
     for name, ts in (("still", times_still), ("panning", times_pan)):
         if ts:
             print(f"SkyDetector.update on {WIDTH}x{HEIGHT}, 25 targets, {name}: median {1e3 * np.median(ts):.2f} ms, "
