@@ -7,11 +7,11 @@ peak of the noise-free target over the per-pixel noise deviation). Targets are d
 (daylight) in half the runs and bright (thermal) in the other half, and move at
 0.3-1.5 px/frame in random directions (``--speed``); in the panning runs the pan-tilt unit turns at
 1 or 2 px/frame and the targets move with it. Runs differ in cloud cover and pattern. The
-sky is rendered at the camera's full resolution (``SkyScene(background_scale=1.0)``): the
-simulator's cheaper half-resolution sky, enlarged bilinearly, turns cloud texture finer
-than a pixel into blobs of 2-3 px that creep while the view pans, which a camera does not
-see (on it, every false alarm of two minutes of video was one of those, all in the run
-panning at 2 px/frame; ``--half-res-sky`` renders it so).
+sky is rendered at the camera's full resolution (``SkyScene(background_scale=1.0)``; the
+simulator's own default is half of it, enlarged, ``--half-res-sky``). The far clouds are
+drawn from the cloud texture blurred to their pixels' footprint (``ols_app.sim.sky``):
+sampled at one point, far texture aliased into specks that crawled against the view as
+it panned, and made every false alarm of an earlier version of this bench.
 
 - Pd: fraction of the frames (after the first 10) in which a CONFIRMED detection lies
   within max(2, d/2 + 1.5) px of the target's true centre; given separately for frames

@@ -262,9 +262,8 @@ class SkyScene:
     elevation of the optical axis in frame 0 (rad); ``horizon`` adds a terrain skyline
     ``horizon_px`` px above the bottom edge of frame 0 (the unit then looks lower).
     ``background_scale``: the resolution the sky is rendered at, relative to the image
-    (the renderer's default half resolution is cheap, but its bilinear enlargement turns
-    cloud texture finer than a pixel into blobs of 2-3 px that creep as the view pans;
-    1.0 renders it at the camera's own resolution, as a camera sees it).
+    (the renderer's default half resolution is cheap, enlarged bilinearly; 1.0 renders
+    it at the camera's own, finer cloud texture included).
     """
 
     def __init__(

@@ -10,7 +10,8 @@ coordinates, distance above the skyline) are interpolated to pixels with
 - Sky: brighter toward the horizon, with a glow round the sun; the solar disc saturates
   and its glare is dimmed by a cloud in front of it.
 - Clouds: a horizontal layer at ``Clouds.altitude`` drifting with time, fading with
-  distance into the haze.
+  distance into the haze; far off, where a pixel spans many texels of the layer, drawn
+  from the texture blurred to match (point samples there alias into crawling specks).
 - Terrain: below the skyline (``Environment.horizon_*``), textured as ground receding
   in perspective to the skyline, hazier close to it.
 
@@ -348,6 +349,39 @@ def terrain_texture(ground: float, seed: int) -> NDArray[np.uint8]:
     return tile
 
 
+#: Blur (texels, Gaussian sigma) of the cloud tile's levels: far clouds are drawn from
+#: the level their pixel's footprint on the layer calls for.
+CLOUD_LEVEL_SIGMAS = (0.0, 1.0, 2.0, 4.0, 8.0, 16.0)
+
+
+@functools.lru_cache(maxsize=8)
+def cloud_levels(clouds: Clouds) -> tuple[NDArray[np.uint8], ...]:
+    """The cloud tile (:func:`cloud_texture`) blurred by each of CLOUD_LEVEL_SIGMAS
+    (wrapping round the tile), the first one itself. Cached and read-only."""
+    tile, _ = cloud_texture(clouds)
+    out = [tile]
+    for sigma in CLOUD_LEVEL_SIGMAS[1:]:
+        level = np.empty_like(tile)
+        for c in range(2):
+            level[..., c] = np.round(np.clip(_periodic_blur(tile[..., c].astype(np.float64), sigma), 0.0, 255.0))
+        level.setflags(write=False)
+        out.append(level)
+    return tuple(out)
+
+
+def _level_of(footprint: NDArray[np.floating]) -> NDArray[np.float64]:
+    """Fractional cloud level for a pixel footprint (texels across, the larger of its
+    two directions). A pixel averages over its footprint, a blur of about 0.3 of its
+    width; the level's blur is half that (level 1, 1 texel, at a footprint of 6.7
+    texels; 2 at 13; ...; the footprint is long in depth and narrow across, and a full
+    blur of the long side smooths the far clouds more than a camera does), and below
+    3.3 texels the tile is sampled as it is. That leaves the near clouds as they were
+    and takes the specks out where the footprint grows large, near the horizon."""
+    sigma = 0.3 * np.asarray(footprint, dtype=float)
+    lv = np.log2(np.maximum(sigma, 1e-9))  # sigma 2 -> level 1 (blur 1), 4 -> 2 (blur 2) ...
+    return np.clip(lv, 0.0, len(CLOUD_LEVEL_SIGMAS) - 1.0)
+
+
 def _wrapped_maps(coords: F32) -> tuple[NDArray[np.int16], NDArray[np.uint16]]:
     """Texel coordinates (H, W, 2) -> cv2 fixed-point remap maps wrapped into one tile.
 
@@ -545,15 +579,46 @@ class Background:
         x0, y0, x1, y1 = box
         coords = self._warp(np.stack([cu, cv_], axis=-1), box)
         a = self._warp(alpha, box)
+        # A pixel sees the average of the layer over its footprint there (texels across:
+        # the nodes' spacing on the layer per pixel), many texels near the horizon: drawn
+        # from the tile's matching blurred level. Sampled at one point instead, texture
+        # finer than the footprint aliases into specks that crawl as the view turns.
+        s = float(self.step)
+        fx = np.hypot(np.gradient(cu, axis=1), np.gradient(cv_, axis=1)) / s
+        fy = np.hypot(np.gradient(cu, axis=0), np.gradient(cv_, axis=0)) / s
+        levels = self._warp(_level_of(np.maximum(fx, fy)), box)
         m1, m2 = _wrapped_maps(coords)
-        tex = cv2.remap(self.cloud_tex[0], m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
-        q, col = cv2.split(tex)
+        if float(levels.max()) <= 0.0:
+            tex = cv2.remap(self.cloud_tex[0], m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+            q, col = cv2.split(tex)
+            col = col.astype(np.float32)
+        else:
+            q, col = self._levels_blend(m1, m2, levels)
         a *= cv2.LUT(q, self.cloud_tex[1])
-        col = col.astype(np.float32)
         region = self.out[y0:y1, x0:x1]
         col -= region
         col *= a
         region += col
+
+    def _levels_blend(self, m1: NDArray[np.int16], m2: NDArray[np.uint16], levels: F32) -> tuple[NDArray[np.uint8], F32]:
+        """Cloud depth (uint8, for the opacity table) and brightness (float32) at the
+        remap's points, blended between the two tile levels round each pixel's level;
+        each level is sampled over the rows that use it only."""
+        assert self.env.clouds is not None
+        tiles = cloud_levels(self.env.clouds)
+        q_acc = np.zeros(levels.shape, np.float32)
+        col_acc = np.zeros(levels.shape, np.float32)
+        row_lo, row_hi = levels.min(axis=1), levels.max(axis=1)
+        for lv in range(int(math.floor(float(levels.min()))), int(math.ceil(float(levels.max()))) + 1):
+            used = np.nonzero((row_hi > lv - 1.0) & (row_lo < lv + 1.0))[0]
+            if used.size == 0:
+                continue
+            r0, r1 = int(used[0]), int(used[-1]) + 1
+            w = np.maximum(np.float32(1.0) - np.abs(levels[r0:r1] - np.float32(lv)), np.float32(0.0))
+            tex = cv2.remap(tiles[lv], m1[r0:r1], m2[r0:r1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+            q_acc[r0:r1] += w * tex[..., 0]
+            col_acc[r0:r1] += w * tex[..., 1]
+        return np.round(q_acc).astype(np.uint8), col_acc
 
     def _terrain(self, d: NDArray[np.float64], az: NDArray[np.float64], el: NDArray[np.float64],
                  margin: NDArray[np.float64], box: tuple[int, int, int, int]) -> None:

@@ -424,6 +424,40 @@ def test_clouds_drift_with_the_layer():
     assert np.hypot(du - expected[0], dv - expected[1]) < 0.05 * np.hypot(*expected)
 
 
+def test_far_clouds_look_as_a_camera_integrating_over_its_pixels_sees_them(monkeypatch):
+    """Low in the sky a pixel's footprint on the cloud layer spans many texels. Sampled
+    at one point there the texture aliases into specks (which crawl as the view turns:
+    they made every false alarm of the detector's bench while panning); drawn from the
+    blurred level the footprint calls for, the far clouds come out close to what a
+    camera averaging over each pixel sees (the same view rendered 4 x 4 finer and
+    averaged), the near ones as they were."""
+    from ols_app.sim import sky
+    from ols_app.sim.sequences import sequence_camera
+
+    env = Environment(clouds=Clouds(cover=0.5, drift=(0.0, 0.0), altitude=1500.0, seed=5), seed=5)
+    geom = UnitGeometry(position=np.array([0.0, 0.0, 2.0]), heading=0.0)
+    pose = camera_pose(geom, 0.0, 0.45)  # the lowest rows some 4 deg above the horizon
+    quiet = Noise(read_noise_dn=0.0, shot=False)
+
+    def view(w: int, h: int) -> np.ndarray:
+        return Renderer(sequence_camera(w, h), env, quiet, background_scale=1.0).render(pose, T0, []).astype(np.float32)
+
+    truth = cv2.resize(view(1280, 960), (320, 240), interpolation=cv2.INTER_AREA)
+    low, high = np.s_[180:236, 4:316], np.s_[4:60, 4:316]  # far clouds low in the view, near ones high
+
+    def error(img: np.ndarray, rows) -> float:
+        return float(np.sqrt(np.mean((img[rows] - truth[rows]) ** 2)))
+
+    filtered = view(320, 240)
+    monkeypatch.setattr(sky, "_level_of", lambda footprint: np.zeros_like(np.asarray(footprint, dtype=float)))
+    point = view(320, 240)
+    assert error(point, low) > 1.0  # the specks
+    # closer to the averaging camera by a fifth (the level's blur is isotropic, the
+    # footprint is not: detail across it is lost either way)
+    assert error(filtered, low) < 0.85 * error(point, low)
+    assert error(filtered, high) == pytest.approx(error(point, high), rel=0.05, abs=0.05)
+
+
 # ---------------------------------------------------------------------- bad input
 def test_bad_inputs_raise_clear_errors():
     r = Renderer(PINHOLE, CLEAR)

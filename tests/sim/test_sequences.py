@@ -122,7 +122,7 @@ def test_same_seed_same_frames_and_camera_keeps_the_field_of_view():
 
 def test_the_sky_can_be_rendered_at_the_cameras_own_resolution():
     """Half resolution by default (cheap); 1.0 renders the background as large as the
-    image, so texture finer than two pixels is not enlarged into blobs."""
+    image."""
     half = SkyScene([], n_frames=2, width=W, height=H, seed=4)
     full = SkyScene([], n_frames=2, width=W, height=H, seed=4, background_scale=1.0)
     assert half.renderer.background.render(np.eye(3), np.zeros(3), 0.0).shape == (H // 2, W // 2)
