@@ -55,7 +55,9 @@ SIZES = (1.0, 2.0, 3.0, 5.0, 10.0)
 CNRS = (3.0, 4.0, 5.0, 7.0, 10.0)
 WIDTH, HEIGHT, FPS = 1280, 960, 30.0
 WARMUP = 15
-TARGET = dict(size=2.0, cnr=5.0, pd=0.95, fa_per_min=1.0, ms=6.0)
+TARGET = dict(size=2.0, cnr=5.0, pd=0.95, fa_per_min=1.0)
+# the time target is for detection and tracking together: bench/trackers.py
+TIME_NOTE = "(detect + track within 10 ms: bench/trackers.py)"
 # seed, cloud cover, pan px/frame, polarity
 RUNS = [(1, 0.35, 0.0, -1), (2, 0.5, 0.0, 1), (3, 0.45, 1.0, -1), (4, 0.3, 0.0, 1), (5, 0.5, 2.0, -1),
         (6, 0.45, 0.0, -1)]
@@ -364,11 +366,11 @@ def main() -> None:
     for name, ts in (("still", times_still), ("panning", times_pan)):
         if ts:
             print(f"SkyDetector.update on {WIDTH}x{HEIGHT}, 25 targets, {name}: median {1e3 * np.median(ts):.2f} ms, "
-                  f"p90 {1e3 * np.percentile(ts, 90):.2f} ms per frame (target <= {TARGET['ms']:.0f} ms)")
+                  f"p90 {1e3 * np.percentile(ts, 90):.2f} ms per frame {TIME_NOTE}")
     for pan in (0.0, 2.0):
         wall, cpu, warm = time_one_target(pan, drift=not args.no_drift)
         print(f"SkyDetector.update on {WIDTH}x{HEIGHT}, one target, {'panning 2 px/frame' if pan else 'still'}: "
-              f"median {wall:.2f} ms wall, {cpu:.2f} ms CPU per frame (target <= {TARGET['ms']:.0f} ms); "
+              f"median {wall:.2f} ms wall, {cpu:.2f} ms CPU per frame {TIME_NOTE}; "
               f"warm-up frames {warm[0]:.0f} ms median, model start {warm[1]:.0f} ms once")
     print(f"bench time {time.perf_counter() - start:.0f} s")
 
