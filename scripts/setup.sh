@@ -36,4 +36,7 @@ if [ ! -x .venv/bin/python ]; then
 fi
 .venv/bin/python -m pip install -q --upgrade pip >/dev/null
 .venv/bin/python -m pip install -q -e ".[test]"
+# compile the sky detector's numba kernels into their cache once (seconds), not in every
+# station's first frames
+.venv/bin/python -m ols_app.engine.vision.warmup
 echo "setup: ready (.venv, $(.venv/bin/python --version))"

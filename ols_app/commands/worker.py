@@ -68,6 +68,12 @@ def run_worker(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     if args.parent_pid is not None:
         threading.Thread(target=_watch_parent, args=(args.parent_pid, stop), daemon=True).start()
+    # the detector's kernels compiled (or loaded from their cache) before the first frame
+    from ols_app.engine.vision.warmup import warm_up
+    took = warm_up()
+    if took > 2.0:
+        logging.getLogger(__name__).info("station %s: compiled the sky detector's kernels in %.1f s "
+                                         "(cached for the next start)", args.station, took)
     world = None
     if args.scenario is not None:
         from ols_app.sim.clock import SimClock
