@@ -108,28 +108,35 @@ def _residual_row(image: NDArray, mean: F32, kappa: float, i: int, out: F32) -> 
 
 
 @njit(cache=True, nogil=True)
+def _into_blocks(row: F32, mask: NDArray[np.uint8], i: int, row_of: NDArray[np.int64],
+                 col_first: NDArray[np.int64], acc: F32, block_sum: F32) -> None:
+    # pixel row i (times the mask's, when there is one) into the block row's column
+    # sums; a complete block row's sums into its blocks
+    cols = row.shape[0]
+    if mask.shape[0] > 0:
+        mi = mask[i]
+        for j in range(cols):
+            acc[j] += row[j] * mi[j]
+    else:
+        for j in range(cols):
+            acc[j] += row[j]
+    if i == row_of.shape[0] - 1 or row_of[i + 1] != row_of[i]:
+        _add_blocks(acc, col_first, block_sum[row_of[i]])
+        acc[:] = 0.0
+
+
+@njit(cache=True, nogil=True)
 def residual(image: NDArray, mean: F32, kappa: float, mask: NDArray[np.uint8],
              row_of: NDArray[np.int64], col_first: NDArray[np.int64], r: F32, block_sum: F32) -> None:
     """r = image - mean + kappa * Laplacian(mean); block_sum (zeroed here) gets the sum
     of r over each block (r * mask with a mask: off the sky counts as zero).
     ``col_first``: the blocks' first columns and one past the last (:func:`first_pixels`)."""
     rows, cols = mean.shape
-    has_mask = mask.shape[0] > 0
     block_sum[:, :] = 0.0
     acc = np.zeros(cols, np.float32)  # the block row's column sums so far
     for i in range(rows):
-        ri = r[i]
-        _residual_row(image, mean, kappa, i, ri)
-        if has_mask:
-            mi = mask[i]
-            for j in range(cols):
-                acc[j] += ri[j] * mi[j]
-        else:
-            for j in range(cols):
-                acc[j] += ri[j]
-        if i == rows - 1 or row_of[i + 1] != row_of[i]:  # the block row is complete
-            _add_blocks(acc, col_first, block_sum[row_of[i]])
-            acc[:] = 0.0
+        _residual_row(image, mean, kappa, i, r[i])
+        _into_blocks(r[i], mask, i, row_of, col_first, acc, block_sum)
 
 
 @njit(cache=True, nogil=True)
@@ -137,21 +144,10 @@ def block_sums(src: F32, mask: NDArray[np.uint8], row_of: NDArray[np.int64], col
                block_sum: F32) -> None:
     """block_sum (zeroed here) = the sum of src (src * mask with a mask) over each block."""
     rows, cols = src.shape
-    has_mask = mask.shape[0] > 0
     block_sum[:, :] = 0.0
     acc = np.zeros(cols, np.float32)  # the block row's column sums so far
     for i in range(rows):
-        si = src[i]
-        if has_mask:
-            mi = mask[i]
-            for j in range(cols):
-                acc[j] += si[j] * mi[j]
-        else:
-            for j in range(cols):
-                acc[j] += si[j]
-        if i == rows - 1 or row_of[i + 1] != row_of[i]:  # the block row is complete
-            _add_blocks(acc, col_first, block_sum[row_of[i]])
-            acc[:] = 0.0
+        _into_blocks(src[i], mask, i, row_of, col_first, acc, block_sum)
 
 
 @njit(cache=True, nogil=True)
