@@ -477,6 +477,14 @@ def drift_step_sums(warped: F32, cur: F32, w: F32, j1: F32, j2: F32) -> tuple[fl
 
 # ---------------------------------------------------------------------- measurement
 @njit(cache=True, nogil=True)
+def _gaussian(out: NDArray[np.float64], offset: float, inv2: float) -> None:
+    # out[k] = exp(-(k + offset)^2 * inv2): a 1-D Gaussian window's weights
+    for k in range(out.shape[0]):
+        d = k + offset
+        out[k] = math.exp(-d * d * inv2)
+
+
+@njit(cache=True, nogil=True)
 def windowed_centroid(win: NDArray[np.float64], x0: int, y0: int, pu: int, pv: int, half: int,
                       sw: float) -> tuple[bool, float, float, float, float, float, float]:
     """The Gaussian-windowed centroid of ``win`` (a blob's residual, sign made positive;
@@ -492,12 +500,8 @@ def windowed_centroid(win: NDArray[np.float64], x0: int, y0: int, pu: int, pv: i
     cu, cv = float(pu), float(pv)
     ok = False
     for _ in range(10):
-        for j in range(cols):
-            d = x0 + j - cu
-            gx[j] = math.exp(-d * d * inv2)
-        for i in range(rows):
-            d = y0 + i - cv
-            gy[i] = math.exp(-d * d * inv2)
+        _gaussian(gx, x0 - cu, inv2)
+        _gaussian(gy, y0 - cv, inv2)
         s = 0.0
         su = 0.0
         sv = 0.0
@@ -520,12 +524,8 @@ def windowed_centroid(win: NDArray[np.float64], x0: int, y0: int, pu: int, pv: i
     if not ok:
         return False, float(pu), float(pv), 0.0, 0.0, 0.0, 0.0
     # the centroid solves sum w (x - c) I = 0: var = s_pix^2 sum w^2 (x - c)^2 / (sum I w (1 - (x - c)^2 / sw^2))^2
-    for j in range(cols):
-        d = x0 + j - cu
-        gx[j] = math.exp(-d * d * inv2)
-    for i in range(rows):
-        d = y0 + i - cv
-        gy[i] = math.exp(-d * d * inv2)
+    _gaussian(gx, x0 - cu, inv2)
+    _gaussian(gy, y0 - cv, inv2)
     sw2 = sw * sw
     den_u = 0.0
     den_v = 0.0
