@@ -19,7 +19,7 @@ import pytest
 from ols_app.devices.ptu import open_ptu
 from ols_app.engine.kinematics import aim, camera_pose
 from ols_app.engine.vision.egomotion import rotation_homography
-from ols_app.engine.vision.tracker import LongTermTracker, TrackState
+from ols_app.engine.vision.tracker import LongTermTracker, TrackerConfig, TrackState
 from ols_app.sim.clock import SimClock
 from ols_app.sim.scenario import load_scenario
 from ols_app.sim.world import SimWorld
@@ -65,6 +65,37 @@ def _follow(station: str, t0: float, frames: int):
         finally:
             ptu.close()
     return out
+
+
+def _held(seq, config=None) -> tuple[int, list[tuple[int, float]]]:
+    """Frames the tracker claims the drone, and those it claims it more than 3 px off."""
+    image, _, (u, v) = seq[0]
+    tracker = LongTermTracker(config)
+    tracker.init(image, (u - 5, v - 5, 10, 10), polarity=-1, point_px=3.0)
+    held, off = 0, []
+    for k, (image, h, (u, v)) in enumerate(seq[1:], start=1):
+        r = tracker.update(image, homography=h)
+        if r.state is not TrackState.LOST:
+            held += 1
+            err = math.hypot(r.u - u, r.v - v)
+            if err >= 3.0:
+                off.append((k, round(err, 1)))
+    return held, off
+
+
+@pytest.mark.parametrize("t0", [32.9, 38.0])
+def test_a_drone_crossing_cloud_texture_is_held_against_the_sky_behind_it(t0):
+    # T2 as the demo's back end cued it: the drone, 2-3 px and 1 km off, crosses from clear
+    # sky onto textured cloud, the unit following it. Frame by frame the dark gaps between
+    # bright puffs look like it; against the sky behind it (recent frames in which it was
+    # elsewhere, warped by the unit's motion) only the drone is left. Without that sky the
+    # tracker slid onto the texture within 5 s in both (frames 37 and 40).
+    seq = _follow("T2", t0, 60)
+    held, off = _held(seq)
+    assert not off, f"T2 at {t0} s: off the drone in frames {off}"
+    assert held >= 0.95 * (len(seq) - 1), f"T2 at {t0} s: held {held} of {len(seq) - 1} frames"
+    _, off_alone = _held(seq, TrackerConfig(point_history_frames=0))
+    assert off_alone, "the frame-by-frame tracker held this drone too: the case no longer tests the sky behind it"
 
 
 @pytest.mark.parametrize("station,t0,frames,held_share", [("O", 100.0, 64, 0.8), ("T2", 60.0, 24, 0.6)])

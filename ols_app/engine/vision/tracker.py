@@ -129,6 +129,10 @@ class TrackerConfig:
     point_confirm_frames: int = 4     # ... and must be seen this many frames running, moving steadily
     point_lost_growth_px: float = 8.0 # while lost, the point search reaches this much farther a frame
     point_max_search_px: float = 250.0  # ... up to this radius
+    point_history_frames: int = 16    # frames kept to see the sky behind a moving point target
+                                      # (0: never; needs the camera's motion, homographies)
+    point_background_frames: int = 5  # ... of which at most this many, the target clear of the
+                                      # place it is sought, make its background (at least 3)
     # images
     noise_floor_dn: float | None = None  # least image noise assumed, DN (compressed video has flat
                                       # skies); None: twice image.default_noise_floor of the dtype
@@ -140,8 +144,10 @@ class TrackerConfig:
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise VisionError(f"TrackerConfig.{f.name} must be a finite number, got {value!r}")
-            if value < 0 or (value == 0 and f.name not in ("max_coast_frames",)):
+            if value < 0 or (value == 0 and f.name not in ("max_coast_frames", "point_history_frames")):
                 raise VisionError(f"TrackerConfig.{f.name} must be positive, got {value!r}")
+        if self.point_background_frames < 3:
+            raise VisionError("TrackerConfig.point_background_frames must be at least 3 (a median)")
         if self.lk_window % 2 == 0 or self.grid < 2 or self.patch_size < 4:
             raise VisionError("TrackerConfig: lk_window must be odd, grid >= 2 and patch_size >= 4")
 
@@ -378,8 +384,12 @@ class LongTermTracker:
         self._tentative: list[dict] = []     # point mode: far re-acquisitions awaiting confirmation
         self._restart_velocity: tuple[float, float] | None = None
         self._speed_before_loss = 0.0
-        self._blob: NDArray | None = None    # point mode: mean residual patch of the target
+        self._blob: NDArray | None = None    # point mode: mean residual patch of the target ...
+        self._blob_sky: NDArray | None = None  # ... and against the sky behind it (another shape)
         self._ego = False                    # updates come with the camera's own motion (homographies)
+        # point mode: recent frames, each with the homography from it to the latest frame
+        # and where the target was then (the sky behind a moving target, see _sky_behind)
+        self._history: list[tuple[NDArray, NDArray, int, tuple[float, float] | None]] = []
 
     # ------------------------------------------------------------------ properties
     @property
@@ -470,7 +480,7 @@ class LongTermTracker:
         self._learn_initial(gray, box0)
         if self._point:
             self._flux = self._score_mean = self._peak = 0.0
-            self._blob = None
+            self._blob = self._blob_sky = None
             m = self._point_measure(gray, radius=2.0 + 0.5 * self._target_px, first=True)
             if m is not None:
                 self._motion = _Motion(m.u, m.v, m.sigma, max(2.0, 0.2 * max(w, h)))
@@ -478,6 +488,8 @@ class LongTermTracker:
         self._coast = self._lost_frames = 0
         self._state = TrackState.TRACKING
         self._last = self._result(self._out_box(), 1.0, TrackState.TRACKING)
+        self._history = []
+        self._remember(gray)
         return self._last
 
     @classmethod
@@ -536,8 +548,17 @@ class LongTermTracker:
             else:
                 damping = 0.8 if (was_lost or self._coast > 0) else 1.0
             self._motion.predict(hmat, self._accel(), damping, steps)
+        if self._history:
+            move = np.eye(3) if hmat is None else hmat
+            self._history = [(g, move @ hm, f, place) for g, hm, f, place in self._history]
         meas = self._measure(gray, hmat, was_lost)
         self._prev = gray
+        result = self._conclude(meas, was_lost)
+        self._remember(gray)
+        return result
+
+    def _conclude(self, meas: _Measurement | None, was_lost: bool) -> TrackResult:
+        """The motion model and the state after this frame's measurement (or its lack)."""
         if meas is not None:
             restart = self._restart_velocity
             self._restart_velocity = None
@@ -571,6 +592,56 @@ class LongTermTracker:
         return self._last
 
     # ------------------------------------------------------------------ internals
+    def _remember(self, gray: NDArray) -> None:
+        """Keep this frame (a copy: callers may reuse their buffers), its number and the
+        target's place in it (the motion model's estimate, None when lost), for the sky
+        behind a point target."""
+        n = self.config.point_history_frames
+        if not self._point or n <= 0 or self._motion is None:
+            self._history = []
+            return
+        place = None if self._state == TrackState.LOST else (float(self._motion.x[0]), float(self._motion.x[1]))
+        self._history.append((gray.copy(), np.eye(3), self._frame, place))
+        del self._history[:-n]
+
+    def _sky_behind(self, x0: int, y0: int, w: int, h: int, pu: float, pv: float, ext: float
+                    ) -> NDArray | None:
+        """The sky behind a moving point target in the window (x0, y0, w, h) of this frame:
+        the median of recent frames, each warped by the camera's motion since, in which the
+        target was well clear of where it is sought. Tracking, that is where it was in each
+        against the prediction (pu, pv); lost, frames old enough for it to have moved clear
+        at its speed against the sky before the loss. None when the camera's motion is not
+        given or too few frames qualify (a target holding still against the sky).
+
+        Cloud texture moves with the sky, the target does not: the difference from this
+        background leaves the target and the noise, where a single frame's morphology also
+        keeps every dark gap between bright puffs the size of the target."""
+        if not self._ego or len(self._history) < 3:
+            return None
+        clear = ext + 2.0
+        lost = self._lost_frames > 0
+        min_age = math.ceil(clear / self._speed_before_loss) if self._speed_before_loss > 0.25 else math.inf
+        chosen = []
+        for g, hm, frame, place in reversed(self._history):
+            if lost:
+                ok = self._frame - frame >= min_age
+            elif place is None:
+                ok = False
+            else:
+                cu, cv_ = _apply_h(hm, *place)
+                ok = math.hypot(cu - pu, cv_ - pv) >= clear
+            if ok:
+                chosen.append((g, hm))
+                if len(chosen) == self.config.point_background_frames:
+                    break
+        if len(chosen) < 3:
+            return None
+        shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
+        stack = [cv2.warpPerspective(g, shift @ hm, (w, h), flags=cv2.INTER_LINEAR,
+                                     borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+                 for g, hm in chosen]
+        return np.median(np.stack(stack), axis=0)
+
     def _set_noise_floor(self, gray: NDArray) -> None:
         c = self.config
         self._noise_floor = float(c.noise_floor_dn if c.noise_floor_dn is not None
@@ -1080,6 +1151,15 @@ class LongTermTracker:
             return None
         native = crop_padded(gray, x0, y0, x1 - x0, y1 - y0)
         crop = native.astype(np.float32)
+        sky = None if first else self._sky_behind(x0, y0, x1 - x0, y1 - y0, pu, pv, ext)
+        if sky is not None:
+            # the target against the sky behind it (it moves, the clouds stay); the clouds'
+            # own slow drift leaves smudges along their edges, wider than the target. Of
+            # the other polarity there is only the target's ghost where the sky's frames
+            # saw it: dropped, or the morphology would ring round it
+            crop = crop - sky
+            native = np.minimum(crop, 0.0) if self._polarity < 0 else (
+                np.maximum(crop, 0.0) if self._polarity > 0 else crop)
         # morphology in the image's own integer type (several times faster than float)
         op = cv2.MORPH_TOPHAT if self._polarity >= 0 else cv2.MORPH_BLACKHAT
         res = cv2.morphologyEx(native, op, _ellipse(d)).astype(np.float32)
@@ -1107,6 +1187,11 @@ class LongTermTracker:
         # match in flux, once lost also a stronger peak that looks like the target
         gap = unsure or self._coast > 0
         max_ratio = math.log(c.point_flux_ratio_unsure if gap else c.point_flux_ratio)
+        if sky is not None and unsure:
+            # a dark target's contrast follows the level of the sky behind it, which may have
+            # changed over the gap (a cloud, clear sky); against that sky the clutter is gone
+            # and the shape and the confirmation decide
+            max_ratio = math.log(c.point_far_flux_ratio)
         if first:
             min_score = c.point_min_score
         elif unsure:
@@ -1155,10 +1240,11 @@ class LongTermTracker:
             merit = -0.5 * min(d2, 1e3) - 3.0 * ratio + 0.05 * min(score, 40.0)
             found.append((merit, gu, gv, sig, score, amp, val - base, near))
         found.sort(key=lambda f: -f[0])
-        if lost and found and self._blob is not None:
+        blob = self._blob if sky is None else self._blob_sky
+        if lost and found and blob is not None:
             # a re-found point must have the target's blob shape (NCC of the background-free
             # residual, so the sky behind it does not matter), closely when found far away
-            found = [f for f in found if _ncc(self._residual_patch(res, f[1] - x0, f[2] - y0), self._blob)
+            found = [f for f in found if _ncc(self._residual_patch(res, f[1] - x0, f[2] - y0), blob)
                      >= (c.point_reacquire_ncc if f[7] else c.point_far_ncc)]
         if lost:
             # re-found where the motion model allows: seen twice running; farther away (a
@@ -1168,7 +1254,11 @@ class LongTermTracker:
             return None
         _, gu, gv, sig, score, amp, peak, _ = found[0]
         patch = self._residual_patch(res, gu - x0, gv - y0)
-        self._blob = patch if self._blob is None or self._blob.shape != patch.shape else 0.9 * self._blob + 0.1 * patch
+        blob = patch if blob is None or blob.shape != patch.shape else 0.9 * blob + 0.1 * patch
+        if sky is None:
+            self._blob = blob
+        else:
+            self._blob_sky = blob
         self._peak = peak if self._peak <= 0 else 0.9 * self._peak + 0.1 * peak
         self._flux = amp if self._flux <= 0 else 0.9 * self._flux + 0.1 * amp
         self._score_mean = score if self._score_mean <= 0 else 0.9 * self._score_mean + 0.1 * score

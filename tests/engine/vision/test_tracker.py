@@ -196,6 +196,9 @@ def test_bad_input_is_refused_with_a_reason():
         TrackerConfig(lk_window=8)
     with pytest.raises(VisionError, match="gate_sigmas must be positive"):
         TrackerConfig(gate_sigmas=-1.0)
+    with pytest.raises(VisionError, match="point_background_frames must be at least 3"):
+        TrackerConfig(point_background_frames=2)
+    TrackerConfig(point_history_frames=0)  # 0 turns the sky behind a point target off
 
 
 def test_a_point_target_handed_over_is_found_inside_the_search_region():
