@@ -10,19 +10,14 @@ for most of the run.
 """
 import math
 import random
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from ols_app.devices.ptu import open_ptu
-from ols_app.engine.kinematics import aim, camera_pose
-from ols_app.engine.vision.egomotion import rotation_homography
 from ols_app.engine.vision.tracker import LongTermTracker, TrackerConfig, TrackState
-from ols_app.sim.clock import SimClock
+from ols_app.sim.follow import follow_target
 from ols_app.sim.scenario import load_scenario
-from ols_app.sim.world import SimWorld
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = load_scenario(ROOT / "resources" / "scenarios" / "default.toml")
@@ -30,41 +25,7 @@ FPS = 8.0
 
 
 def _follow(station: str, t0: float, frames: int):
-    """Frames, homographies (previous -> this frame, from the believed geometry at the
-    reported angles) and the drone's true pixel, the unit aimed at the drone with a lead
-    that wavers by +-0.3 s."""
-    clock = SimClock(SCENARIO.start_utc + t0, paused=True)
-    drone = SCENARIO.targets[0]
-    out = []
-    with SimWorld(SCENARIO, clock=clock, scale=1.0, frame_rate=FPS) as world:
-        st = world.station(station)
-        geom, cam = st.config.geometry, st.renderer.camera
-        ptu = open_ptu(st.device_uris()["ptu"], clock=clock)
-        try:
-            pos, _ = drone.state(clock.now() - SCENARIO.start_utc)
-            a = aim(geom, cam, point=pos, near=ptu.angles()[:2])
-            ptu.move_to(a.pan, a.tilt)
-            for _ in range(200):  # the slew, in simulated time
-                clock.step(0.05)
-                time.sleep(0.002)
-            prev = None
-            for k in range(frames):
-                t = clock.now()
-                pos, _ = drone.state(t - SCENARIO.start_utc + 0.3 + 0.3 * math.sin(k / 7))
-                a = aim(geom, cam, point=pos, near=ptu.angles()[:2])
-                ptu.move_to(a.pan, a.tilt)
-                time.sleep(0.002)
-                image = st.render(t)
-                fr = st.last_frame
-                pose = camera_pose(geom, fr.pan, fr.tilt)  # the worker's angles at exposure
-                h = None if prev is None else rotation_homography(cam, prev, pose)
-                prev = pose
-                truth = st.renderer.project(fr.pose, drone.state(t - SCENARIO.start_utc)[0])
-                out.append((image, h, truth))
-                clock.step(1.0 / FPS)
-        finally:
-            ptu.close()
-    return out
+    return follow_target(SCENARIO, station, t0, frames, fps=FPS)
 
 
 def _held(seq, config=None) -> tuple[int, list[tuple[int, float]]]:
@@ -156,3 +117,12 @@ def test_hints_are_checked():
         t.init(img, (46.0, 36.0, 10.0, 10.0), point_px=-2.0)
     r = t.init(img, (46.0, 36.0, 10.0, 10.0), polarity=-1, point_px=3.0)
     assert t.point_mode and math.hypot(r.u - 51.0, r.v - 41.0) < 0.3
+
+
+def test_following_an_unknown_station_or_target_is_refused_by_name():
+    from ols_app.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="T9"):
+        follow_target(SCENARIO, "T9", 10.0, 2)
+    with pytest.raises(ConfigError, match="no target 3"):
+        follow_target(SCENARIO, "T1", 10.0, 2, target=3)

@@ -17,7 +17,10 @@ Three sources of evidence, one integrator:
   background. For targets too small for appearance (point mode: a few px) it carries the
   track and a local blob search (morphological top-hat, which ignores edges and anything
   wider than the target, then a matched filter) measures the sub-pixel centroid near the
-  prediction.
+  prediction. With the camera's motion given, a point target that moves against the sky
+  is measured against the sky behind it (recent frames warped by that motion, in which it
+  was elsewhere): a 2 px dot in front of textured clouds looks, frame by frame, like any
+  dark gap between bright puffs, but only it moves against them.
 
 At ``init`` the box is probed for the object it was drawn round (top-hat and black-hat,
 the compact blob nearest its centre that stands out from all round it): its polarity, its
