@@ -57,6 +57,9 @@ from ols_app.engine.vision.labels import Box, iou
 __all__ = ["TrackState", "TrackResult", "TrackerConfig", "LongTermTracker"]
 
 
+# point mode: the sky kept round the target in each recent frame, px either side; a
+# search wider than this (long lost) goes without the sky behind it
+HISTORY_HALF_PX = 128
 # a gap of more frames than this (a stall) is carried as this many: beyond it the motion
 # model's guess is worth no more than the search it widens to
 MAX_FRAME_STEP = 8
@@ -390,8 +393,9 @@ class LongTermTracker:
         self._blob: NDArray | None = None    # point mode: mean residual patch of the target ...
         self._blob_sky: NDArray | None = None  # ... and against the sky behind it (another shape)
         self._ego = False                    # updates come with the camera's own motion (homographies)
-        # point mode: recent frames, each with the homography from it to the latest frame
-        # and where the target was then (the sky behind a moving target, see _sky_behind)
+        # point mode: the sky round the target in recent frames (the sky behind a moving
+        # target, see _sky_behind): (patch, homography from the patch's pixels to the
+        # latest frame's, frame number, the target's place in the patch or None if lost)
         self._history: list[tuple[NDArray, NDArray, int, tuple[float, float] | None]] = []
 
     # ------------------------------------------------------------------ properties
@@ -596,16 +600,24 @@ class LongTermTracker:
 
     # ------------------------------------------------------------------ internals
     def _remember(self, gray: NDArray) -> None:
-        """Keep this frame (a copy: callers may reuse their buffers), its number and the
-        target's place in it (the motion model's estimate, None when lost), for the sky
-        behind a point target."""
+        """Keep the sky round the target in this frame (a copy: callers may reuse their
+        buffers), the frame's number and the target's place in it (the motion model's
+        estimate, None when lost), for the sky behind a point target."""
         n = self.config.point_history_frames
         if not self._point or n <= 0 or self._motion is None:
             self._history = []
             return
-        place = None if self._state == TrackState.LOST else (float(self._motion.x[0]), float(self._motion.x[1]))
-        self._history.append((gray.copy(), np.eye(3), self._frame, place))
-        del self._history[:-n]
+        u, v = float(self._motion.x[0]), float(self._motion.x[1])
+        k = HISTORY_HALF_PX
+        x0, y0 = int(round(u)) - k, int(round(v)) - k
+        place = None if self._state == TrackState.LOST else (u - x0, v - y0)  # patch px
+        # the oldest patch's buffer is reused
+        old = self._history.pop(0)[0] if len(self._history) >= n else None
+        keep = old if old is not None and old.dtype == gray.dtype else np.empty((2 * k + 1, 2 * k + 1), gray.dtype)
+        np.copyto(keep, crop_padded(gray, x0, y0, 2 * k + 1, 2 * k + 1))
+        # the homography from the patch's pixels to the latest frame's
+        to_frame = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
+        self._history.append((keep, to_frame, self._frame, place))
 
     def _sky_behind(self, x0: int, y0: int, w: int, h: int, pu: float, pv: float, ext: float
                     ) -> NDArray | None:
@@ -614,7 +626,8 @@ class LongTermTracker:
         target was well clear of where it is sought. Tracking, that is where it was in each
         against the prediction (pu, pv); lost, frames old enough for it to have moved clear
         at its speed against the sky before the loss. None when the camera's motion is not
-        given or too few frames qualify (a target holding still against the sky).
+        given or too few frames qualify (a target holding still against the sky, or a
+        search wider than the patches kept).
 
         Cloud texture moves with the sky, the target does not: the difference from this
         background leaves the target and the noise, where a single frame's morphology also
@@ -624,6 +637,8 @@ class LongTermTracker:
         clear = ext + 2.0
         lost = self._lost_frames > 0
         min_age = math.ceil(clear / self._speed_before_loss) if self._speed_before_loss > 0.25 else math.inf
+        shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
+        corners = np.array([[0.0, 0.0, 1.0], [w - 1.0, 0.0, 1.0], [0.0, h - 1.0, 1.0], [w - 1.0, h - 1.0, 1.0]]).T
         chosen = []
         for g, hm, frame, place in reversed(self._history):
             if lost:
@@ -633,16 +648,21 @@ class LongTermTracker:
             else:
                 cu, cv_ = _apply_h(hm, *place)
                 ok = math.hypot(cu - pu, cv_ - pv) >= clear
-            if ok:
-                chosen.append((g, hm))
-                if len(chosen) == self.config.point_background_frames:
-                    break
+            if not ok:
+                continue
+            m = shift @ hm  # patch -> window
+            back = np.linalg.solve(m, corners)
+            back = back[:2] / back[2]
+            if back.min() < 0.0 or back[0].max() > g.shape[1] - 1 or back[1].max() > g.shape[0] - 1:
+                continue  # the window reaches beyond the patch kept
+            chosen.append((g, m))
+            if len(chosen) == self.config.point_background_frames:
+                break
         if len(chosen) < 3:
             return None
-        shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
-        stack = [cv2.warpPerspective(g, shift @ hm, (w, h), flags=cv2.INTER_LINEAR,
+        stack = [cv2.warpPerspective(g, m, (w, h), flags=cv2.INTER_LINEAR,
                                      borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
-                 for g, hm in chosen]
+                 for g, m in chosen]
         return np.median(np.stack(stack), axis=0)
 
     def _set_noise_floor(self, gray: NDArray) -> None:
