@@ -118,7 +118,7 @@ def operator_select(stack, station: str, target, lead_s: float = 1.5, settle_s: 
         if time.monotonic() > end:
             raise OlsError(f"operator: station {station} did not slew to {target.id} within {settle_s:g} s")
         time.sleep(0.1)
-    time.sleep(0.6)  # a status from after the slew
+    time.sleep(1.5)  # the operator sees the drone on the stream and drags a box round it
     st = ov.snapshot().stations[station].status
     pan, tilt = sc.station_truth(station).true_joint_angles(st.pan, st.tilt)
     cam = sc.deployment.station(station).camera.scaled(stack.scale)

@@ -19,6 +19,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -32,6 +33,7 @@ from ols_app.engine.precision import AngularBudget
 from ols_app.engine.steering import RateServo, ScanConfig, ServoConfig, Stare, ray_search_points, scan_pattern
 from ols_app.engine.vision.appearance import AppearanceModel
 from ols_app.engine.vision.detection import Detection, DetectorConfig, SkyDetector, detect_blobs
+from ols_app.engine.vision.moving_blobs import moving_blobs
 from ols_app.engine.vision.clouddrift import horizon_line
 from ols_app.engine.vision.egomotion import rotation_homography
 from ols_app.engine.vision.skymask import horizon_mask
@@ -43,6 +45,10 @@ _log = logging.getLogger(__name__)
 
 MODES = ("idle", "scan", "track", "manual", "cue", "halted")
 SOFTWARE = "ols-worker 1"
+# frames kept for the sky behind an operator's box: every RECENT_STEP-th of them, 2-10
+# frames old, make its median (a slow target then still moves off its place)
+RECENT_FRAMES = 11
+RECENT_STEP = 2
 
 
 @dataclass
@@ -105,6 +111,9 @@ class StationWorker:
         self._resume_mode: str | None = None
         self._set_mode(self.options.start_mode)
         self._pose_prev: np.ndarray | None = None
+        # the last frames and the camera pose of each: the sky behind what moves in an
+        # operator's box (references: every frame is a fresh array)
+        self._recent: deque[tuple[np.ndarray, np.ndarray]] = deque(maxlen=RECENT_FRAMES)
         self._shape: tuple[int, ...] | None = None
         self._mask: np.ndarray | None = None
         self._rejected: list[tuple[np.ndarray, float]] = []  # (world direction, until) the overview rejected
@@ -168,9 +177,11 @@ class StationWorker:
         if self._shape is not None and image.shape != self._shape:
             self.detector.reset()
             self._pose_prev = None
+            self._recent.clear()
         self._shape = image.shape
         homography = None if self._pose_prev is None else rotation_homography(self.camera, self._pose_prev, pose)
         self._pose_prev = pose
+        self._recent.append((image, pose))
         # Detection runs while looking for something: not while a track holds the view (the
         # tracker carries it) nor while slewing between stares (the background restarts on
         # arrival), which also keeps a station's CPU for the frames that matter.
@@ -217,6 +228,10 @@ class StationWorker:
         2 px drone), else the box's content decides."""
         tracker, first = None, None
         x, y, w, h = (float(b) for b in box)
+        if loose and det is None and max(w, h) > 2 * self.options.track_box_min_px:
+            det = self._moving_in(box)
+            if det is not None:
+                box = self._box_for(det)
         if loose and det is None and max(w, h) > 2 * self.options.track_box_min_px:
             inner = (x + w / 4, y + h / 4, w / 2, h / 2)
             blobs = [b for b in detect_blobs(image, k_sigma=5.0, region=inner, max_size_px=10.0)
@@ -452,6 +467,22 @@ class StationWorker:
             return True
         u, v, k = int(det.u), int(det.v), int(m)
         return bool(mask[v - k, u] and mask[v + k, u] and mask[v, u - k] and mask[v, u + k])
+
+    def _moving_in(self, box) -> Detection | None:
+        """The strongest blob in ``box`` of the latest frame that moves against the sky
+        (the last frames' median, warped by the unit's motion since), or None."""
+        if len(self._recent) < 1 + 3 * RECENT_STEP:  # three earlier frames at least
+            return None
+        image, pose = self._recent[-1]
+        earlier = [(img, rotation_homography(self.camera, p, pose))
+                   for img, p in list(self._recent)[-1 - RECENT_STEP::-RECENT_STEP]]
+        try:
+            found = moving_blobs(image, earlier, box, k_sigma=4.5, max_size_px=10.0)
+        except OlsError as exc:  # a box off the frame: the single-frame search says so
+            _log.debug("station %s: no moving blob search in %s: %s", self.id, box, exc)
+            return None
+        # the target at full contrast; its ghost where the sky's frames saw it is fainter
+        return max(found, key=lambda d: d.score) if found else None
 
     def _box_for(self, det: Detection) -> tuple[float, float, float, float]:
         x, y, w, h = det.box
