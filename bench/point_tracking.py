@@ -31,7 +31,7 @@ from ols_app.sim.scenario import load_scenario
 ROOT = Path(__file__).resolve().parents[1]
 # where the cued stations meet the drone in the demo (T2 in front of clouds above all),
 # and a few moments of O and T1 on clear sky and cloud bands
-CASES = ("T2:20", "T2:27", "T2:32.9", "T2:38", "T2:50", "T2:55", "T2:60", "T2:70",
+CASES = ("T2:20", "T2:27", "T2:32.9", "T2:38", "T2:44.5", "T2:50", "T2:55", "T2:60", "T2:70",
          "O:50", "O:100", "T1:10.35")
 CONFIGS = (("frame by frame (baseline)", TrackerConfig(point_history_frames=0)),
            ("against the sky behind", TrackerConfig()))

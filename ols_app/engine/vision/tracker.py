@@ -1210,10 +1210,10 @@ class LongTermTracker:
         # match in flux, once lost also a stronger peak that looks like the target
         gap = unsure or self._coast > 0
         max_ratio = math.log(c.point_flux_ratio_unsure if gap else c.point_flux_ratio)
-        if sky is not None and unsure:
-            # a dark target's contrast follows the level of the sky behind it, which may have
-            # changed over the gap (a cloud, clear sky); against that sky the clutter is gone
-            # and the shape and the confirmation decide
+        if sky is not None:
+            # a dark target's contrast follows the level of the sky behind it (a bright
+            # cloud, clear sky: 2-3 times apart); against that sky the clutter is gone and
+            # the gate, the shape and the confirmation decide
             max_ratio = math.log(c.point_far_flux_ratio)
         if first:
             min_score = c.point_min_score
