@@ -60,6 +60,9 @@ __all__ = ["TrackState", "TrackResult", "TrackerConfig", "LongTermTracker"]
 # point mode: the sky kept round the target in each recent frame, px either side; a
 # search wider than this (long lost) goes without the sky behind it
 HISTORY_HALF_PX = 128
+# ... and frames from before the camera turned faster than this (px per frame, the servo
+# centring a fresh lock or a slew) are not used: a following servo turns a few px a frame
+MAX_TURN_PX = 12.0
 # a gap of more frames than this (a stall) is carried as this many: beyond it the motion
 # model's guess is worth no more than the search it widens to
 MAX_FRAME_STEP = 8
@@ -395,8 +398,9 @@ class LongTermTracker:
         self._ego = False                    # updates come with the camera's own motion (homographies)
         # point mode: the sky round the target in recent frames (the sky behind a moving
         # target, see _sky_behind): (patch, homography from the patch's pixels to the
-        # latest frame's, frame number, the target's place in the patch or None if lost)
-        self._history: list[tuple[NDArray, NDArray, int, tuple[float, float] | None]] = []
+        # latest frame's, frame number, the target's place in the patch or None if lost,
+        # whether the camera has turned slowly enough since for the homography to hold)
+        self._history: list[tuple[NDArray, NDArray, int, tuple[float, float] | None, bool]] = []
 
     # ------------------------------------------------------------------ properties
     @property
@@ -557,7 +561,14 @@ class LongTermTracker:
             self._motion.predict(hmat, self._accel(), damping, steps)
         if self._history:
             move = np.eye(3) if hmat is None else hmat
-            self._history = [(g, move @ hm, f, place) for g, hm, f, place in self._history]
+            # a fast turn (the servo centring a fresh lock, a slew) is registered only as
+            # well as the unit's angles are timed against the exposures: a few px off is
+            # nothing to the prediction but leaves cloud edges, and the target's own
+            # image, in the sky behind. Frames from before such a turn are not used.
+            cx, cy = gray.shape[1] / 2.0, gray.shape[0] / 2.0
+            turn = math.hypot(*(np.subtract(_apply_h(move, cx, cy), (cx, cy)))) / steps
+            fast = turn > MAX_TURN_PX
+            self._history = [(g, move @ hm, f, place, ok and not fast) for g, hm, f, place, ok in self._history]
         meas = self._measure(gray, hmat, was_lost)
         self._prev = gray
         result = self._conclude(meas, was_lost)
@@ -617,7 +628,7 @@ class LongTermTracker:
         np.copyto(keep, crop_padded(gray, x0, y0, 2 * k + 1, 2 * k + 1))
         # the homography from the patch's pixels to the latest frame's
         to_frame = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
-        self._history.append((keep, to_frame, self._frame, place))
+        self._history.append((keep, to_frame, self._frame, place, True))
 
     def _sky_behind(self, x0: int, y0: int, w: int, h: int, pu: float, pv: float, ext: float
                     ) -> NDArray | None:
@@ -640,7 +651,9 @@ class LongTermTracker:
         shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
         corners = np.array([[0.0, 0.0, 1.0], [w - 1.0, 0.0, 1.0], [0.0, h - 1.0, 1.0], [w - 1.0, h - 1.0, 1.0]]).T
         chosen = []
-        for g, hm, frame, place in reversed(self._history):
+        for g, hm, frame, place, registered in reversed(self._history):
+            if not registered:
+                break  # it and all before it are from before a fast turn
             if lost:
                 ok = self._frame - frame >= min_age
             elif place is None:
