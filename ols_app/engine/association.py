@@ -48,6 +48,7 @@ __all__ = [
     "assign_to_tracks",
     "form_new_targets",
     "associate",
+    "rays_meet",
 ]
 
 _BIG = 1e12  # cost of a forbidden assignment
@@ -255,6 +256,26 @@ def _pair_prefilter(oa, da, sa, ob, db, sb, min_range, max_range, loose_gate):
         chi = miss2 / var
     in_range = (s > min_range) & (t > min_range) & (s < max_range) & (t < max_range)
     return ok & in_range & (chi < loose_gate)
+
+
+def rays_meet(origin_a, direction_a, sigma_a: float, origin_b, direction_b, sigma_b: float,
+              min_range: float, max_range: float, slack_m: float = 0.0, probability: float = 0.999) -> bool:
+    """Whether two bearing rays (origins ENU m, unit directions, angular 1-sigma rad) pass
+    each other closer than their cross-range errors allow, at ranges within
+    [min_range, max_range] on both: one object seen from two stations. ``slack_m`` adds
+    in quadrature (what the object may move between the two bearings' times)."""
+    oa, da, ob, db = (np.asarray(x, float).reshape(1, 3) for x in (origin_a, direction_a, origin_b, direction_b))
+    sa, sb = np.array([float(sigma_a)]), np.array([float(sigma_b)])
+    if slack_m > 0.0:
+        # the slack shares the miss's variance: fold it into ray a's angle at its range
+        w0 = oa - ob
+        b = float(da[0] @ db[0])
+        denom = max(1.0 - b * b, 1e-10)
+        s = (b * float(db[0] @ w0[0]) - float(da[0] @ w0[0])) / denom
+        if s > 0.0:
+            sa = np.hypot(sa, slack_m / s)
+    return bool(_pair_prefilter(oa, da, sa, ob, db, sb, min_range, max_range,
+                                gate_threshold(1, probability))[0, 0])
 
 
 def _triangulate_groups(rays: Sequence[Ray], groups: list[list[int]], max_condition: float, robust: bool):

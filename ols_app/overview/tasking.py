@@ -14,6 +14,7 @@ import threading
 import numpy as np
 
 from ols_app.engine import geodesy
+from ols_app.engine.association import rays_meet
 from ols_app.engine.handoff import rank_stations
 
 _log = logging.getLogger(__name__)
@@ -29,6 +30,12 @@ FIX_RECENT_S = 10.0
 # the new geometry instead of a stale ray, and none is held for a new target id.
 REFIND_S = 15.0
 REFIND_RAD = math.radians(5.0)
+# Two targets each seen by one station are one object when the two stations' rays meet,
+# within their errors, for this long running (an operator's box on O round the drone T1's
+# own scan holds): their bearings are then fused as one target. A crossing of two rays on
+# different objects does not last as both move.
+MEET_S = 1.5
+MEET_SPEED_MPS = 30.0  # how fast an object may move between the two bearings' times
 
 
 class Tasker:
@@ -56,6 +63,8 @@ class Tasker:
         self._ids = itertools.count(1)
         self._map: dict[tuple[str, int], str] = {}  # (station, local track id) -> target
         self._latest: dict[str, dict[str, object]] = {}  # target -> station -> last observation
+        self._alias: dict[str, str] = {}  # a target merged into another -> that one
+        self._meeting: dict[tuple[str, str], float] = {}  # two lone targets whose rays meet -> since
         self._appearance: dict[str, bytes] = {}
         self._asked: dict[int, tuple[str, str]] = {}  # reply id -> (station, target) awaiting appearance
         self._cued: dict[tuple[str, str], float] = {}  # (station, target) -> time of the last cue
@@ -93,6 +102,7 @@ class Tasker:
     def _target_for(self, station: str, obs) -> str:
         key = (station, int(obs.track_id))
         target = obs.target or self._map.get(key)
+        target = self._alias.get(target, target)
         if target is None:
             target = self._refound(station, obs)
             if target is not None:
@@ -146,6 +156,7 @@ class Tasker:
     def _step(self, now: float) -> None:
         views = self.ov._views
         tracks = {t.id: t for t in self.ov._tracks}
+        self._merge_met(views, now)
         for target, per_station in list(self._latest.items()):
             seeing = {s for s, o in per_station.items() if self.ov.clock() - o.t < RECENT_S}
             if not seeing:
@@ -187,6 +198,62 @@ class Tasker:
                     self._cue(sid, target, now, ray={"origin": origin.tolist(), "direction": d.tolist(),
                                                      "range_min": self.ray_range_m[0],
                                                      "range_max": self.ray_range_m[1]}, why=f"bearing of {src}")
+
+    def _merge_met(self, views: dict, now: float) -> None:
+        """Merge two targets, each seen by one station alone, whose stations' rays have met
+        for MEET_S: the operator's one (else the older) keeps its id, the other's local
+        track is mapped to it, and stations still searching for the other go back to
+        scanning (the merged target's fix cues them again)."""
+        clock = self.ov.clock()
+        lone = {}
+        for target, per in self._latest.items():
+            seeing = [s for s, o in per.items() if clock - o.t < RECENT_S]
+            if len(seeing) == 1 and seeing[0] in views:
+                lone[target] = (seeing[0], per[seeing[0]])
+        met = set()
+        for a, b in itertools.combinations(sorted(lone), 2):
+            (sa, oa), (sb, ob) = lone[a], lone[b]
+            if sa == sb:
+                continue
+            da = np.asarray(geodesy.aer_to_enu(oa.az, oa.el, 1.0), float)
+            db = np.asarray(geodesy.aer_to_enu(ob.az, ob.el, 1.0), float)
+            if rays_meet(views[sa].position_enu, da, oa.sigma_rad, views[sb].position_enu, db, ob.sigma_rad,
+                         self.ray_range_m[0], self.ray_range_m[1], slack_m=MEET_SPEED_MPS * abs(oa.t - ob.t)):
+                met.add((a, b))
+        self._meeting = {k: self._meeting.get(k, now) for k in met}
+        for (a, b), since in list(self._meeting.items()):
+            if now - since < MEET_S or a not in self._latest or b not in self._latest:
+                continue
+            if (a in self._manual) != (b in self._manual):
+                keep, gone = (a, b) if a in self._manual else (b, a)
+            else:  # the older id (A2 before A10)
+                keep, gone = sorted((a, b), key=lambda t: (len(t), t))
+            self._merge(keep, gone)
+
+    def _merge(self, keep: str, gone: str) -> None:
+        stations = sorted(self._latest.get(gone, {}))
+        self._alias[gone] = keep
+        for k, v in list(self._alias.items()):
+            if v == gone:
+                self._alias[k] = keep
+        for key, target in list(self._map.items()):
+            if target == gone:
+                self._map[key] = keep
+        self._latest.setdefault(keep, {}).update(self._latest.pop(gone, {}))
+        if gone in self._appearance and keep not in self._appearance:
+            self._appearance[keep] = self._appearance[gone]
+        self._alone_since.pop(gone, None)
+        self._alone_since.pop(keep, None)
+        self._fixed_at.pop(gone, None)
+        for sid, target in [k for k in self._cued if k[1] == gone]:
+            del self._cued[(sid, target)]
+            self._refreshed.pop((sid, target), None)
+            status = getattr(self.ov._views.get(sid), "status", None)
+            if getattr(status, "mode", None) == "cue" and sid not in stations:
+                self.ov.send(sid, "mode", mode="scan")
+        self._meeting = {k: v for k, v in self._meeting.items() if gone not in k}
+        self.ov.log("info", "overview", f"target {gone} ({', '.join(stations)}) is {keep}: their bearings meet")
+        self.ov.event("merged", target=keep, merged=gone, stations=stations)
 
     def _yielding(self, sid: str, now: float) -> bool:
         """True when everything the station sees is a lock of its own alone, not the

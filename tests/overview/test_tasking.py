@@ -229,3 +229,32 @@ def test_a_target_its_finder_lost_and_finds_again_nearby_keeps_its_id(stand_ins)
     st["T1"].track_id, st["T1"].observe = 3, np.array([-600.0, 900.0, 300.0])  # elsewhere: something new
     assert _until(lambda: len([e for e in ov.snapshot().events if e["kind"] == "discovered"]) == 2, 5.0), \
         "something far from the lost target was taken for it"
+
+
+def test_a_selection_of_what_another_station_holds_alone_becomes_one_target(stand_ins):
+    # T1's own scan holds the drone (its first target); the operator then selects it on O
+    # (a second id). Their rays meet: one target, whose bearings are triangulated.
+    ov, st = stand_ins
+    st["T1"].observe = TARGET
+    assert _until(lambda: any(e["kind"] == "discovered" for e in ov.snapshot().events), 5.0)
+    first = next(e["target"] for e in ov.snapshot().events if e["kind"] == "discovered")
+    chosen = ov.tasker.new_target_id()
+    ov.tasker.adopt("O", 7, chosen, None, manual=True)
+    st["O"].track_id, st["O"].target, st["O"].observe = 7, chosen, TARGET
+    assert _until(lambda: any(e["kind"] == "merged" for e in ov.snapshot().events), 6.0), "never merged"
+    merged = next(e for e in ov.snapshot().events if e["kind"] == "merged")
+    assert merged["target"] == chosen and merged["merged"] == first  # the operator's id stays
+    assert _until(lambda: any(t.label == chosen and {"O", "T1"} <= set(t.stations) for t in ov.snapshot().tracks),
+                  5.0), [(t.label, t.stations) for t in ov.snapshot().tracks]
+    track = next(t for t in ov.snapshot().tracks if t.label == chosen and {"O", "T1"} <= set(t.stations))
+    assert np.linalg.norm(track.position_enu - TARGET) < 1.0
+
+
+def test_two_stations_on_different_objects_are_not_merged(stand_ins):
+    ov, st = stand_ins
+    st["T1"].observe = TARGET
+    st["O"].observe = TARGET + np.array([0.0, 0.0, 60.0])  # 60 m above: O's ray passes T1's far off
+    st["O"].track_id = 3
+    assert _until(lambda: sum(e["kind"] == "discovered" for e in ov.snapshot().events) >= 2, 5.0)
+    time.sleep(3.0)
+    assert not any(e["kind"] == "merged" for e in ov.snapshot().events)
