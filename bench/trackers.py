@@ -36,7 +36,7 @@ from ols_app.engine.vision.clouddrift import horizon_line
 from ols_app.engine.vision.detection import SkyDetector
 from ols_app.engine.vision.labels import Box, evaluate, read_labels
 from ols_app.engine.vision.skymask import horizon_mask
-from ols_app.engine.vision.tracker import LongTermTracker
+from ols_app.engine.vision.tracker import LongTermTracker, TrackerConfig
 from ols_app.sim.sequences import make_sequence
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -135,18 +135,20 @@ def run(name: str, ds: Dataset) -> Outcome:
     return Outcome(ev.success_rate, ev.mean_centre_error, 1e3 * float(np.median(times)), ev.lost_frames)
 
 
-def loop_timing(n: int, clock=time.perf_counter, station: bool = False, repeats: int = 3) -> tuple[float, float, float]:
+def loop_timing(n: int, clock=time.perf_counter, station: bool = False, repeats: int = 3,
+                config: TrackerConfig | None = None) -> tuple[float, float, float]:
     """Median ms per 1280 x 960 frame: our tracker, SkyDetector.update, and both (same frames).
     ``clock``: wall-clock by default; ``time.thread_time`` gives CPU time, which a shared
     machine disturbs less. ``station``: the detector also gets the horizon line and the
     sky mask, as a station's worker gives them (its background then follows the clouds'
-    drift). The frames after the detector's warm-up, over ``repeats`` runs."""
+    drift). ``config``: the tracker's. The frames after the detector's warm-up, over
+    ``repeats`` runs."""
     seq = make_sequence(n_frames=n, target_px=3.0, cnr=5.0, pan_rate_px=2.0, seed=1)
     horizons = [horizon_line(seq.camera, p) if station else None for p in seq.poses]
     masks = [horizon_mask(seq.camera, p, seq.frames[0].shape, 0.0) if station else None for p in seq.poses]
     t_trk, t_det = [], []
     for _ in range(repeats):
-        tracker, detector = LongTermTracker(), SkyDetector()
+        tracker, detector = LongTermTracker(config), SkyDetector()
         u, v = seq.centres[0]
         tracker.init(seq.frames[0], (u - 6.0, v - 6.0, 12.0, 12.0))
         detector.update(seq.frames[0], mask=masks[0], horizon=horizons[0])
@@ -239,6 +241,15 @@ def main() -> None:
                   f"SkyDetector.update {det:.2f} ms, detect+track {both:.2f} ms; target <= {TIME_TARGET_MS:g} ms: "
                   f"tracker {'met' if trk <= TIME_TARGET_MS else 'NOT met'}, "
                   f"detect+track {'met' if both <= TIME_TARGET_MS else 'NOT met'}")
+    # the point tracker's sky behind the target (kept frames, their median) against the
+    # same tracker frame by frame, side by side on the same frames (CPU time)
+    runs = {name: [] for name in ("behind", "alone")}
+    for _ in range(3):
+        for name, config in (("alone", TrackerConfig(point_history_frames=0)), ("behind", None)):
+            runs[name].append(loop_timing(args.sim, time.thread_time, True, repeats=1, config=config)[0])
+    behind, alone = float(np.median(runs["behind"])), float(np.median(runs["alone"]))
+    print(f"point tracker as a station runs it (median of 3, CPU): {behind:.2f} ms against the sky behind the "
+          f"target, {alone:.2f} ms frame by frame (x{behind / alone:.2f})")
     cap = f", clips capped at {args.max_frames} frames" if args.max_frames else ""
     print(f"bench time {time.perf_counter() - start:.0f} s{cap}")
 

@@ -8,10 +8,9 @@ the geometry, with honest covariance. Then a worker is killed mid-run: the back 
 marks it lost within 2 s and keeps tracking with the others; restarted, it rejoins, and
 the recording holds every observation the stations numbered (no gap in any session).
 About 70 s (simulated = wall time); one run (stack_run.py) serves all checks. The
-kill and restart checks also run in the default suite on a clear sky
-(test_worker_kill_restart.py), where the tracking itself is not in question.
+kill and restart checks also run on a clear sky (test_worker_kill_restart.py), where
+the tracking itself is not in question.
 """
-import os
 from pathlib import Path
 
 import pytest
@@ -24,12 +23,6 @@ from stack_run import (
 from ols_app.sim.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parents[2]
-# Opt-in (OLS_E2E=1, about 75 s): 8 of its last 10 local runs passed (the two failures
-# killed a worker as T1 lost the drone's reach, which the kill by 75 s now avoids; 3 of 3
-# since); a CI failure would keep everything from landing, so it is not in the default
-# suite yet.
-pytestmark = pytest.mark.skipif(os.environ.get("OLS_E2E") != "1",
-                                reason="end-to-end run on the simulated deployment: set OLS_E2E=1")
 SCENARIO = ROOT / "resources" / "scenarios" / "default.toml"
 # T3 stands 1.5-1.9 km from the drone's loop, where the drone is at the limit of what its
 # 7 mm lens can see; the run uses the three stations that cover it, which also keeps the

@@ -5,7 +5,6 @@ link, and the 3-D track on the map lies within its reported error of the truth."
 from __future__ import annotations
 
 import math
-import os
 import time
 from pathlib import Path
 
@@ -19,11 +18,6 @@ from ols_app.engine import kinematics as kin
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "resources" / "scenarios" / "default.toml"
 CHI2_2_999 = 13.82
-# Opt-in (OLS_E2E=1, about 100 s): it passes most runs, but a station's tracker can still
-# slide off the 2-pixel drone passing a cloud, and with two stations left on the track that
-# is not detectable (README, "Known limitations").
-pytestmark = pytest.mark.skipif(os.environ.get("OLS_E2E") != "1",
-                                reason="end-to-end run on the simulated deployment: set OLS_E2E=1")
 
 
 @pytest.fixture(scope="module")
