@@ -89,6 +89,13 @@ class Tasker:
             for key in [k for k in self._cued if k[1] == target]:
                 del self._cued[key]
 
+    def resolve(self, target: str) -> str:
+        """The id a target goes by now: itself, or the one it was merged into (two
+        stations' rays on one object, e.g. an operator's second selection of a drone
+        another station holds under the first)."""
+        with self._lock:
+            return self._alias.get(target, target)
+
     def latest(self, target: str) -> dict:
         """Station -> its newest observation of the target."""
         with self._lock:

@@ -42,9 +42,11 @@ def select_track_kill_restart(sc, logs: Path, rec: Path, stations: list[str], *,
         t_sel = stack.clock()
 
         def fused():  # the selected target's track (a station's own scan may hold another)
+            now = ov.tasker.resolve(out["target"])  # under the id it goes by now (merged)
             return [t for t in ov.snapshot().tracks if len(t.stations) >= 2 and t.status == "confirmed"
-                    and out["target"] in (t.label, t.id)]
+                    and now in (t.label, t.id)]
         got = _wait(fused, handoff_wait_s, 0.5)
+        out["target"] = ov.tasker.resolve(out["target"])
         out["fixed_after_s"] = None if not got else stack.clock() - t_sel
         if got:
             time.sleep(track_s)

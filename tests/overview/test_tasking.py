@@ -244,6 +244,7 @@ def test_a_selection_of_what_another_station_holds_alone_becomes_one_target(stan
     assert _until(lambda: any(e["kind"] == "merged" for e in ov.snapshot().events), 6.0), "never merged"
     merged = next(e for e in ov.snapshot().events if e["kind"] == "merged")
     assert merged["target"] == chosen and merged["merged"] == first  # the operator's id stays
+    assert ov.tasker.resolve(first) == chosen and ov.tasker.resolve(chosen) == chosen
     assert _until(lambda: any(t.label == chosen and {"O", "T1"} <= set(t.stations) for t in ov.snapshot().tracks),
                   5.0), [(t.label, t.stations) for t in ov.snapshot().tracks]
     track = next(t for t in ov.snapshot().tracks if t.label == chosen and {"O", "T1"} <= set(t.stations))

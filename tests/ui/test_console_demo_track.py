@@ -54,7 +54,7 @@ def test_dragged_box_is_cued_and_the_map_track_lies_within_its_error(qtbot, stac
             return s is not None and abs(s.el - el) < 3e-3 and \
                 abs(((s.az - az + math.pi) % (2 * math.pi)) - math.pi) < 3e-3
         qtbot.waitUntil(arrived, timeout=20000)
-        qtbot.wait(700)
+        qtbot.wait(1500)  # the operator sees the drone on the stream
         # ... and drags a box round it on O's stream (the drone is a few pixels there)
         tile = window.streams.tiles["O"]
         status = ov.snapshot().stations["O"].status
@@ -70,9 +70,10 @@ def test_dragged_box_is_cued_and_the_map_track_lies_within_its_error(qtbot, stac
         assert error is None and station == "O" and target
         return target
 
-    def ours(target):
+    def ours(target):  # the selected target's tracks, under the id it goes by now (merged)
         snap = window.last_snapshot
-        return [t for t in (snap.tracks if snap else []) if t.label == target or t.id == target]
+        now = ov.tasker.resolve(target)
+        return [t for t in (snap.tracks if snap else []) if now in (t.label, t.id)]
 
     def cued():  # the other stations received the cue over the link: their own status says so
         snap = ov.snapshot()
