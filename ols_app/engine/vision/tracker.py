@@ -1196,7 +1196,8 @@ class LongTermTracker:
             crop = crop - sky
             native = np.minimum(crop, 0.0) if self._polarity < 0 else (
                 np.maximum(crop, 0.0) if self._polarity > 0 else crop)
-        # morphology in the image's own integer type (several times faster than float)
+        # frame by frame the morphology runs in the image's own integer type (several
+        # times faster than float)
         op = cv2.MORPH_TOPHAT if self._polarity >= 0 else cv2.MORPH_BLACKHAT
         res = cv2.morphologyEx(native, op, _ellipse(d)).astype(np.float32)
         if self._polarity == 0:
