@@ -235,9 +235,10 @@ def assign_to_tracks(
 # ------------------------------------------------------------------ new targets
 
 
-def _pair_prefilter(oa, da, sa, ob, db, sb, min_range, max_range, loose_gate):
+def _pair_prefilter(oa, da, sa, ob, db, sb, min_range, max_range, loose_gate, slack_m: float = 0.0):
     """Closed-form closest approach of every ray pair (A x B): a cheap, generous test
-    before the triangulation. Returns the boolean mask (A, B)."""
+    before the triangulation; ``slack_m`` adds to the allowed miss in quadrature. Returns
+    the boolean mask (A, B)."""
     w0 = oa[:, None, :] - ob[None, :, :]
     b = np.einsum("ai,bi->ab", da, db)
     dd = np.einsum("ai,abi->ab", da, w0)
@@ -251,7 +252,7 @@ def _pair_prefilter(oa, da, sa, ob, db, sb, min_range, max_range, loose_gate):
     pb = ob[None, :, :] + t[..., None] * db[None, :, :]
     miss2 = np.sum((pa - pb) ** 2, axis=-1)
     # the miss is perpendicular to both rays: it is shared by their cross-range errors
-    var = (s * sa[:, None]) ** 2 + (t * sb[None, :]) ** 2
+    var = (s * sa[:, None]) ** 2 + (t * sb[None, :]) ** 2 + slack_m ** 2
     with np.errstate(divide="ignore", invalid="ignore"):
         chi = miss2 / var
     in_range = (s > min_range) & (t > min_range) & (s < max_range) & (t < max_range)
@@ -266,16 +267,8 @@ def rays_meet(origin_a, direction_a, sigma_a: float, origin_b, direction_b, sigm
     in quadrature (what the object may move between the two bearings' times)."""
     oa, da, ob, db = (np.asarray(x, float).reshape(1, 3) for x in (origin_a, direction_a, origin_b, direction_b))
     sa, sb = np.array([float(sigma_a)]), np.array([float(sigma_b)])
-    if slack_m > 0.0:
-        # the slack shares the miss's variance: fold it into ray a's angle at its range
-        w0 = oa - ob
-        b = float(da[0] @ db[0])
-        denom = max(1.0 - b * b, 1e-10)
-        s = (b * float(db[0] @ w0[0]) - float(da[0] @ w0[0])) / denom
-        if s > 0.0:
-            sa = np.hypot(sa, slack_m / s)
     return bool(_pair_prefilter(oa, da, sa, ob, db, sb, min_range, max_range,
-                                gate_threshold(1, probability))[0, 0])
+                                gate_threshold(1, probability), slack_m=float(slack_m))[0, 0])
 
 
 def _triangulate_groups(rays: Sequence[Ray], groups: list[list[int]], max_condition: float, robust: bool):

@@ -228,11 +228,12 @@ class StationWorker:
         2 px drone), else the box's content decides."""
         tracker, first = None, None
         x, y, w, h = (float(b) for b in box)
-        if loose and det is None and max(w, h) > 2 * self.options.track_box_min_px:
+        search_box = loose and det is None and max(w, h) > 2 * self.options.track_box_min_px
+        if search_box:
             det = self._moving_in(box)
             if det is not None:
                 box = self._box_for(det)
-        if loose and det is None and max(w, h) > 2 * self.options.track_box_min_px:
+        if search_box and det is None:
             inner = (x + w / 4, y + h / 4, w / 2, h / 2)
             blobs = [b for b in detect_blobs(image, k_sigma=5.0, region=inner, max_size_px=10.0)
                      if inner[0] <= b.u <= inner[0] + inner[2] and inner[1] <= b.v <= inner[1] + inner[3]]

@@ -124,3 +124,29 @@ def warp_to(image: NDArray[Any], h: ArrayLike, shape: tuple[int, int],
         raise VisionError(f"shape must be positive (rows, cols), got {shape}")
     return cv2.warpPerspective(image, m, (cols, rows), flags=interpolation,
                                borderMode=cv2.BORDER_CONSTANT, borderValue=border_value)
+
+
+def warped_median(sources, shape: tuple[int, int], max_frames: int | None = None,
+                  min_frames: int = 3) -> NDArray[np.float32] | None:
+    """The per-pixel median of earlier images resampled into a window of ``shape`` (rows,
+    cols): ``sources`` (image, homography from its pixels to the window's), in order of
+    preference; those that do not see the whole window (the camera has turned since) are
+    left out, at most ``max_frames`` are used, and with fewer than ``min_frames`` there is
+    no median (None). The sky behind something that moves against it."""
+    rows, cols = int(shape[0]), int(shape[1])
+    corners = np.array([[0.0, 0.0, 1.0], [cols - 1.0, 0.0, 1.0], [0.0, rows - 1.0, 1.0],
+                        [cols - 1.0, rows - 1.0, 1.0]]).T
+    stack = []
+    for image, h in sources:
+        m = np.asarray(h, dtype=float)
+        back = np.linalg.solve(m, corners)
+        back = back[:2] / back[2]
+        if back.min() < 0.0 or back[0].max() > image.shape[1] - 1 or back[1].max() > image.shape[0] - 1:
+            continue
+        stack.append(cv2.warpPerspective(image, m, (cols, rows), flags=cv2.INTER_LINEAR,
+                                         borderMode=cv2.BORDER_REPLICATE).astype(np.float32))
+        if max_frames is not None and len(stack) >= max_frames:
+            break
+    if len(stack) < min_frames:
+        return None
+    return np.median(np.stack(stack), axis=0)

@@ -10,11 +10,10 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-import cv2
 import numpy as np
 
 from ols_app.engine.vision.detection import Detection, detect_blobs
-from ols_app.engine.vision.egomotion import check_homography
+from ols_app.engine.vision.egomotion import check_homography, warped_median
 from ols_app.engine.vision.errors import VisionError
 from ols_app.engine.vision.image import Box, as_gray, box_pixels
 
@@ -44,23 +43,17 @@ def moving_blobs(current, earlier: list[tuple[np.ndarray, np.ndarray]], region: 
     a1, b1 = min(cols, c1 + MARGIN_PX), min(rows, r1 + MARGIN_PX)
     w, h = a1 - a0, b1 - b0
     shift = np.array([[1.0, 0.0, -a0], [0.0, 1.0, -b0], [0.0, 0.0, 1.0]])
-    corners = np.array([[a0, b0, 1.0], [a1 - 1, b0, 1.0], [a0, b1 - 1, 1.0], [a1 - 1, b1 - 1, 1.0]]).T
-    stack = []
+    sources = []
     for k, (frame, hom) in enumerate(earlier):
         img = as_gray(frame, f"earlier[{k}]")
         if img.shape != cur.shape or img.dtype != cur.dtype:
             raise VisionError(f"earlier[{k}] is {img.shape[1]}x{img.shape[0]} {img.dtype}, the current frame "
                               f"{cols}x{rows} {cur.dtype}")
-        m = check_homography(hom)
-        back = np.linalg.solve(m, corners)
-        back = back[:2] / back[2]
-        if back.min() < 0 or back[0].max() > cols - 1 or back[1].max() > rows - 1:
-            continue  # the camera has turned since: that frame did not see this part of the sky
-        stack.append(cv2.warpPerspective(img, shift @ m, (w, h), flags=cv2.INTER_LINEAR,
-                                         borderMode=cv2.BORDER_REPLICATE).astype(np.float32))
-    if len(stack) < 3:
+        sources.append((img, shift @ check_homography(hom)))
+    # frames that did not see this part of the sky (the camera has turned since) are left out
+    sky = warped_median(sources, (h, w))
+    if sky is None:
         return []
-    sky = np.median(np.stack(stack), axis=0)
     # the difference, on the middle of the frame's own scale (the blob search takes whole DN)
     mid = 128.0 if cur.dtype == np.uint8 else 32768.0
     top = 255.0 if cur.dtype == np.uint8 else 65535.0

@@ -49,7 +49,7 @@ from numpy.typing import NDArray
 from ols_app.engine.vision.appearance import (
     AppearanceModel, crop_padded, normalise, peaks, resample_patch, resample_patch_rect, to_uint8,
 )
-from ols_app.engine.vision.egomotion import check_homography
+from ols_app.engine.vision.egomotion import check_homography, warped_median
 from ols_app.engine.vision.errors import VisionError
 from ols_app.engine.vision.image import as_gray, default_noise_floor
 from ols_app.engine.vision.labels import Box, iou
@@ -649,34 +649,19 @@ class LongTermTracker:
         lost = self._lost_frames > 0
         min_age = math.ceil(clear / self._speed_before_loss) if self._speed_before_loss > 0.25 else math.inf
         shift = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
-        corners = np.array([[0.0, 0.0, 1.0], [w - 1.0, 0.0, 1.0], [0.0, h - 1.0, 1.0], [w - 1.0, h - 1.0, 1.0]]).T
-        chosen = []
-        for g, hm, frame, place, registered in reversed(self._history):
-            if not registered:
-                break  # it and all before it are from before a fast turn
-            if lost:
-                ok = self._frame - frame >= min_age
-            elif place is None:
-                ok = False
-            else:
-                cu, cv_ = _apply_h(hm, *place)
-                ok = math.hypot(cu - pu, cv_ - pv) >= clear
-            if not ok:
-                continue
-            m = shift @ hm  # patch -> window
-            back = np.linalg.solve(m, corners)
-            back = back[:2] / back[2]
-            if back.min() < 0.0 or back[0].max() > g.shape[1] - 1 or back[1].max() > g.shape[0] - 1:
-                continue  # the window reaches beyond the patch kept
-            chosen.append((g, m))
-            if len(chosen) == self.config.point_background_frames:
-                break
-        if len(chosen) < 3:
-            return None
-        stack = [cv2.warpPerspective(g, m, (w, h), flags=cv2.INTER_LINEAR,
-                                     borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
-                 for g, m in chosen]
-        return np.median(np.stack(stack), axis=0)
+
+        def clear_of_it():  # the kept patches in which the target was elsewhere, newest first
+            for g, hm, frame, place, registered in reversed(self._history):
+                if not registered:
+                    return  # it and all before it are from before a fast turn
+                if lost:
+                    ok = self._frame - frame >= min_age
+                else:
+                    ok = place is not None and math.hypot(*np.subtract(_apply_h(hm, *place), (pu, pv))) >= clear
+                if ok:
+                    yield g, shift @ hm  # patch -> window
+
+        return warped_median(clear_of_it(), (h, w), max_frames=self.config.point_background_frames)
 
     def _set_noise_floor(self, gray: NDArray) -> None:
         c = self.config
